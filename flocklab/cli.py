@@ -1,0 +1,71 @@
+"""The ``flocklab`` command line.
+
+Each sub-command lives in its own module under :mod:`flocklab.commands` and exposes
+``register(subparsers)``, which adds its parser and sets ``handler`` with
+``parser.set_defaults(handler=...)``. A handler takes the parsed namespace and returns an exit
+code. Handlers raise :class:`CliError` for problems the operator can act on; it is printed as one
+line naming the option, file, field or port, and its exit code is returned (2 for bad input, 1 for
+a device or run-time failure).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+from flocklab import __version__, commands
+
+
+class CliError(Exception):
+    """An error the operator can act on: printed as one line, then the process exits.
+
+    Parameters
+    ----------
+    message:
+        One line that names the option, file, field or port at fault.
+    exit_code:
+        2 for bad options or input files (argparse's convention), 1 for run-time failures
+        such as a robot that does not answer.
+    """
+
+    def __init__(self, message: str, exit_code: int = 2) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every sub-command module of :mod:`flocklab.commands`."""
+    parser = argparse.ArgumentParser(
+        prog="flocklab",
+        description="Multi-robot flocking experiments with vision in the loop "
+        "(NSB control, Khepera II robots, two overhead cameras).",
+    )
+    parser.add_argument("--version", action="version", version=f"flocklab {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"{commands.__name__}.{info.name}")
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the process exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except CliError as exc:
+        print(f"flocklab {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"flocklab {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover - exercised through the console script
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Run recordings: log format, recorder, reader, replay sources and export to rerun."""

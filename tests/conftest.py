@@ -1,0 +1,32 @@
+"""Shared test helpers.
+
+Every test runs with ``np.seterr(all="raise")`` so that a silent NaN or overflow fails loudly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture(autouse=True)
+def _numpy_errors_raise() -> Iterator[None]:
+    old = np.seterr(all="raise")
+    try:
+        yield
+    finally:
+        np.seterr(**old)
+
+
+@pytest.fixture
+def shared_dir() -> Path:
+    """``../shared`` beside the repository; tests that need it skip with a reason if absent."""
+    if not SHARED.is_dir():
+        pytest.skip(f"shared material not found at {SHARED} (it lies beside the repository)")
+    return SHARED
