@@ -1,6 +1,8 @@
 """Shared test helpers.
 
-Every test runs with ``np.seterr(all="raise")`` so that a silent NaN or overflow fails loudly.
+Every test runs with ``np.seterr(all="raise", under="ignore")`` so that a silent NaN, a division by
+zero or an overflow fails loudly. Underflow to a subnormal or to zero is numpy's default "ignore":
+it is harmless here, and hypothesis likes to generate subnormal inputs.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ SHARED = REPO.parent / "shared"
 
 @pytest.fixture(autouse=True)
 def _numpy_errors_raise() -> Iterator[None]:
-    old = np.seterr(all="raise")
+    old = np.seterr(all="raise", under="ignore")
     try:
         yield
     finally:
