@@ -1,0 +1,589 @@
+"""Calibration files: one human-readable, diff-able YAML file per camera.
+
+Format
+------
+We write OpenCV's ``cv2.FileStorage`` YAML (``%YAML:1.0``, matrices as ``!!opencv-matrix``)
+with the key names of OpenCV's own calibration sample (``camera_matrix``,
+``distortion_coefficients``, ``image_width``, ``image_height``, ``avg_reprojection_error``,
+``per_view_reprojection_errors``). Why this and not ROS ``camera_info``: any OpenCV program in any
+language reads it with ``FileStorage::read`` and no extra library; it holds OpenCV's full
+distortion vector (up to 14 coefficients, where ``camera_info`` knows only ``plumb_bob`` and
+``rational_polynomial``) and has room for what ``camera_info`` has none for: the camera's pose in
+the lab's world frame, residuals, the board and the model flags. ROS ``camera_info`` files
+(``plumb_bob``, ``rational_polynomial``) are loaded too; their rectification and projection
+matrices are ignored (they describe a stereo rectification, not this model) and they carry no
+pose.
+
+Numbers are written in Python's shortest exact form (``repr``), so a file reloads bit for bit and
+a re-calibration shows up in ``git diff`` as the lines that changed. Files are written whole to a
+temporary file and renamed, so a crash never leaves half a calibration behind.
+
+Reading does not use ``cv2.FileStorage`` (it can abort the process on malformed text, see
+:mod:`calibration.yaml_subset`): every problem (empty, not YAML, truncated, a missing or
+non-numeric field, a wrong shape, a file for another image size) is a
+:class:`~calibration.errors.CalibrationFileError` naming the file and the field.
+
+An example file::
+
+    %YAML:1.0
+    ---
+    # flocklab camera calibration
+    camera_name: "cam0"
+    calibration_date: "2026-12-14T22:45:00+00:00"
+    image_width: 1024
+    image_height: 768
+    camera_matrix: !!opencv-matrix
+       rows: 3
+       cols: 3
+       dt: d
+       data: [ 801.2, 0.0, 511.9,
+               0.0, 801.2, 383.1,
+               0.0, 0.0, 1.0 ]
+    distortion_coefficients: !!opencv-matrix
+       rows: 1
+       cols: 5
+       dt: d
+       data: [ -0.21, 0.07, 0.0, 0.0, -0.01 ]
+    model_flags: [ "fix_aspect_ratio", "zero_tangent_dist" ]
+    board:
+       pattern: "chessboard"
+       ...
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibration.camera import CameraModel
+from calibration.errors import CalibrationError, CalibrationFileError
+from calibration.yaml_subset import Mapping, YamlSubsetError, parse
+
+#: Board and marker kinds a calibration can have used.
+PATTERNS = ("chessboard", "circles", "acircles", "charuco", "aruco")
+
+_FLAG = re.compile(r"[a-z][a-z0-9_]*\Z")
+_ROS_MODELS = {"plumb_bob": (4, 5), "rational_polynomial": (8,)}
+
+
+def _utc_now() -> str:
+    return datetime.now(UTC).replace(microsecond=0).isoformat()
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """The calibration target a file's residuals belong to.
+
+    Parameters
+    ----------
+    pattern:
+        One of :data:`PATTERNS`: ``chessboard``, ``circles`` (symmetric grid), ``acircles``
+        (asymmetric grid), ``charuco``, ``aruco`` (loose markers, e.g. on the floor).
+    size:
+        OpenCV's pattern size ``(columns, rows)``: inner corners of a chessboard, circles of a
+        grid, squares of a ChArUco board; ``None`` for loose ArUco markers.
+    spacing_m:
+        Square side, or circle spacing, or (``aruco``) marker side, metres.
+    marker_m:
+        ChArUco marker side, metres (``None`` otherwise).
+    dictionary:
+        ArUco dictionary name (``"DICT_4X4_50"``), ``""`` when no markers.
+    """
+
+    pattern: str
+    size: tuple[int, int] | None
+    spacing_m: float
+    marker_m: float | None = None
+    dictionary: str = ""
+
+    def __post_init__(self) -> None:
+        if self.pattern not in PATTERNS:
+            raise CalibrationError(f"board.pattern: must be one of {', '.join(PATTERNS)}, got {self.pattern!r}")
+        if self.size is not None:
+            size = tuple(self.size)
+            if len(size) != 2 or not all(isinstance(s, (int, np.integer)) and s > 0 for s in size):
+                raise CalibrationError(f"board.size: must be two positive integers, got {self.size!r}")
+            object.__setattr__(self, "size", (int(size[0]), int(size[1])))
+        elif self.pattern != "aruco":
+            raise CalibrationError(f"board.size: required for a {self.pattern} board")
+        if not (isinstance(self.spacing_m, (int, float)) and math.isfinite(self.spacing_m) and self.spacing_m > 0):
+            raise CalibrationError(f"board.spacing_m: must be a positive number of metres, got {self.spacing_m!r}")
+        if self.marker_m is not None and not (
+            isinstance(self.marker_m, (int, float)) and math.isfinite(self.marker_m) and self.marker_m > 0
+        ):
+            raise CalibrationError(f"board.marker_m: must be a positive number of metres, got {self.marker_m!r}")
+        if not isinstance(self.dictionary, str):
+            raise CalibrationError("board.dictionary: must be a string")
+
+
+def _check_errors(name: str, values: Sequence[float]) -> tuple[float, ...]:
+    out = tuple(float(v) for v in values)
+    if not all(math.isfinite(v) and v >= 0 for v in out):
+        raise CalibrationError(f"{name}: must be finite and non-negative")
+    return out
+
+
+def _check_names(name: str, values: Sequence[str]) -> tuple[str, ...]:
+    out = tuple(values)
+    if not all(isinstance(v, str) for v in out):
+        raise CalibrationError(f"{name}: must be strings")
+    return out
+
+
+@dataclass(frozen=True)
+class CalibrationMeta:
+    """What a calibration file says about how the model was obtained.
+
+    Parameters
+    ----------
+    date:
+        When the calibration was made, ISO 8601 (default: now, UTC); ``None`` when unknown
+        (a ROS file).
+    board:
+        The target of the intrinsic calibration, if any.
+    flags:
+        Model constraints used, as lower-case names (``"fix_aspect_ratio"``,
+        ``"fix_principal_point"``, ``"zero_tangent_dist"``, ``"rational_model"``, ...).
+    rms_px:
+        RMS reprojection error of the intrinsic calibration, pixels.
+    per_view_errors_px:
+        RMS reprojection error of each view used, pixels (same order as ``views``).
+    views:
+        Names of the views used (image files or frame labels).
+    views_rejected:
+        Names of views rejected (pattern not found, or outliers).
+    extrinsics_board:
+        The target the pose was measured on (a floor board or ``aruco`` markers), if any.
+    extrinsics_rms_px:
+        RMS reprojection error of the pose fit, pixels.
+    floor_errors_m:
+        Metric errors on held-out surveyed floor points, metres.
+    notes:
+        Free text for the operator.
+    """
+
+    date: str | None = field(default_factory=_utc_now)
+    board: BoardSpec | None = None
+    flags: tuple[str, ...] = ()
+    rms_px: float | None = None
+    per_view_errors_px: tuple[float, ...] = ()
+    views: tuple[str, ...] = ()
+    views_rejected: tuple[str, ...] = ()
+    extrinsics_board: BoardSpec | None = None
+    extrinsics_rms_px: float | None = None
+    floor_errors_m: tuple[float, ...] = ()
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        if self.date is not None:
+            if not isinstance(self.date, str):
+                raise CalibrationError("date: must be an ISO 8601 string")
+            try:
+                datetime.fromisoformat(self.date)
+            except ValueError:
+                raise CalibrationError(f"date: not ISO 8601: {self.date!r}") from None
+        flags = _check_names("flags", self.flags)
+        for flag in flags:
+            if not _FLAG.match(flag):
+                raise CalibrationError(f"flags: {flag!r} is not a lower-case name")
+        object.__setattr__(self, "flags", flags)
+        for name in ("rms_px", "extrinsics_rms_px"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, _check_errors(name, [value])[0])
+        object.__setattr__(self, "per_view_errors_px", _check_errors("per_view_errors_px", self.per_view_errors_px))
+        object.__setattr__(self, "floor_errors_m", _check_errors("floor_errors_m", self.floor_errors_m))
+        object.__setattr__(self, "views", _check_names("views", self.views))
+        object.__setattr__(self, "views_rejected", _check_names("views_rejected", self.views_rejected))
+        if self.views and self.per_view_errors_px and len(self.views) != len(self.per_view_errors_px):
+            raise CalibrationError(
+                f"per_view_errors_px: {len(self.per_view_errors_px)} errors for {len(self.views)} views"
+            )
+        for name in ("board", "extrinsics_board"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, BoardSpec):
+                raise CalibrationError(f"{name}: must be a BoardSpec")
+        if not isinstance(self.notes, str):
+            raise CalibrationError("notes: must be a string")
+
+
+# ---------------------------------------------------------------------------------------- writing
+
+
+def _num(x: float) -> str:
+    value = float(x)
+    if not math.isfinite(value):
+        raise CalibrationError(f"cannot write the non-finite number {value}")
+    return repr(value + 0.0)  # + 0.0 turns -0.0 into 0.0
+
+
+def _str(s: str) -> str:
+    if any(ord(ch) < 32 for ch in s):
+        raise CalibrationError(f"cannot write control characters in {s!r}")
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _matrix(name: str, a: np.ndarray, indent: str = "") -> list[str]:
+    rows, cols = a.shape
+    lead = f"{indent}   data: [ "
+    pad = " " * len(lead)
+    if rows > 1 and cols > 1:
+        body = [", ".join(_num(v) for v in row) for row in a]
+    else:  # a vector: six numbers a line
+        flat = [_num(v) for v in a.ravel()]
+        body = [", ".join(flat[i : i + 6]) for i in range(0, len(flat), 6)]
+    data = lead + (",\n" + pad).join(body) + " ]"
+    return [
+        f"{indent}{name}: !!opencv-matrix",
+        f"{indent}   rows: {rows}",
+        f"{indent}   cols: {cols}",
+        f"{indent}   dt: d",
+        data,
+    ]
+
+
+def _seq(name: str, items: Sequence[str]) -> str:
+    return f"{name}: [ " + ", ".join(items) + " ]"
+
+
+def _board(name: str, board: BoardSpec) -> list[str]:
+    lines = [f"{name}:", f"   pattern: {_str(board.pattern)}"]
+    if board.size is not None:
+        lines += [f"   width: {board.size[0]}", f"   height: {board.size[1]}"]
+    lines.append(f"   spacing_m: {_num(board.spacing_m)}")
+    if board.marker_m is not None:
+        lines.append(f"   marker_m: {_num(board.marker_m)}")
+    if board.dictionary:
+        lines.append(f"   dictionary: {_str(board.dictionary)}")
+    return lines
+
+
+def format_camera(model: CameraModel, meta: CalibrationMeta | None = None) -> str:
+    """The text of the calibration file for ``model`` (what :func:`save_camera` writes)."""
+    meta = CalibrationMeta() if meta is None else meta
+    width, height = model.image_size
+    lines = ["%YAML:1.0", "---", "# flocklab camera calibration (OpenCV FileStorage YAML)"]
+    lines.append(f"camera_name: {_str(model.name)}")
+    if meta.date is not None:
+        lines.append(f"calibration_date: {_str(meta.date)}")
+    lines += [f"image_width: {width}", f"image_height: {height}"]
+    lines += _matrix("camera_matrix", model.K)
+    if model.dist.size:
+        lines += _matrix("distortion_coefficients", model.dist[None, :])
+    else:
+        lines.append("distortion_coefficients: [ ]")
+    if meta.flags:
+        lines.append(_seq("model_flags", [_str(f) for f in meta.flags]))
+    if meta.board is not None:
+        lines += _board("board", meta.board)
+    if meta.rms_px is not None:
+        lines.append(f"avg_reprojection_error: {_num(meta.rms_px)}")
+    if meta.per_view_errors_px:
+        lines += _matrix("per_view_reprojection_errors", np.array(meta.per_view_errors_px)[:, None])
+    if meta.views:
+        lines.append(_seq("views", [_str(v) for v in meta.views]))
+    if meta.views_rejected:
+        lines.append(_seq("views_rejected", [_str(v) for v in meta.views_rejected]))
+    if model.has_extrinsics:
+        lines.append("# pose, world -> camera: X_cam = Rodrigues(rvec) X_world + tvec (radians, metres)")
+        lines += _matrix("rvec", model.rvec[:, None])
+        lines += _matrix("tvec", model.tvec[:, None])
+    if meta.extrinsics_board is not None:
+        lines += _board("extrinsics_board", meta.extrinsics_board)
+    if meta.extrinsics_rms_px is not None:
+        lines.append(f"extrinsics_reprojection_error: {_num(meta.extrinsics_rms_px)}")
+    if meta.floor_errors_m:
+        lines += _matrix("floor_errors_m", np.array(meta.floor_errors_m)[:, None])
+    if meta.notes:
+        lines.append(f"notes: {_str(meta.notes)}")
+    return "\n".join(lines) + "\n"
+
+
+def save_camera(path: str | os.PathLike[str], model: CameraModel, meta: CalibrationMeta | None = None) -> None:
+    """Write ``model`` (and ``meta``; default: dated now) to the calibration file ``path``.
+
+    The pose is written only when the model has one (:attr:`CameraModel.has_extrinsics`). The file
+    is written to a temporary file beside ``path`` and renamed over it.
+    """
+    write_text_atomic(path, format_camera(model, meta))
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` (UTF-8, ``\\n`` line ends) to a temporary file beside ``path``, then rename it.
+
+    Readers never see half a file, and a crash leaves the old file in place.
+
+    Raises
+    ------
+    CalibrationFileError
+        The file cannot be written (no such directory, no permission), naming the file.
+    """
+    path = Path(path)
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise CalibrationFileError(path, "", f"cannot be written ({exc.strerror})") from None
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        raise CalibrationFileError(path, "", f"cannot be written ({exc.strerror})") from None
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# ---------------------------------------------------------------------------------------- reading
+
+
+class _Reader:
+    """Typed access to a parsed file, every error naming the file and field."""
+
+    def __init__(self, path: Path, root: Mapping) -> None:
+        self.path = path
+        self.root = root
+
+    def fail(self, name: str, detail: str) -> CalibrationFileError:
+        return CalibrationFileError(self.path, name, detail)
+
+    def get(self, node: Mapping, name: str, prefix: str = "", *, required: bool = True) -> Any:
+        if name not in node or node[name] is None:
+            if required:
+                raise self.fail(prefix + name, "missing")
+            return None
+        return node[name]
+
+    def integer(self, node: Mapping, name: str, prefix: str = "") -> int:
+        value = self.get(node, name, prefix)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(prefix + name, f"must be an integer, got {value!r}")
+        return value
+
+    def number(self, node: Mapping, name: str, prefix: str = "", *, required: bool = True) -> float | None:
+        value = self.get(node, name, prefix, required=required)
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise self.fail(prefix + name, f"must be a finite number, got {value!r}")
+        return float(value)
+
+    def string(self, node: Mapping, name: str, prefix: str = "", *, required: bool = True) -> str | None:
+        value = self.get(node, name, prefix, required=required)
+        if value is None:
+            return None
+        if not isinstance(value, str):
+            raise self.fail(prefix + name, f"must be a string, got {value!r}")
+        return value
+
+    def strings(self, name: str) -> tuple[str, ...]:
+        value = self.get(self.root, name, required=False)
+        if value is None:
+            return ()
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise self.fail(name, f"must be a sequence of strings, got {value!r}")
+        return tuple(value)
+
+    def matrix(self, name: str, shapes: Sequence[tuple[int, int]] | None = None, *, required: bool = True) -> np.ndarray | None:
+        """An ``opencv-matrix`` (or ROS ``rows/cols/data``) field; an empty sequence gives ``(0, 0)``."""
+        node = self.get(self.root, name, required=required)
+        if node is None:
+            return None
+        if isinstance(node, list) and not node:
+            return np.zeros((0, 0))
+        if not isinstance(node, Mapping):
+            raise self.fail(name, "must be a matrix with rows, cols and data")
+        rows = self.integer(node, "rows", name + ".")
+        cols = self.integer(node, "cols", name + ".")
+        if rows < 0 or cols < 0:
+            raise self.fail(name, f"rows and cols must not be negative, got {rows}x{cols}")
+        dt = node.get("dt", "d")
+        if dt not in ("d", "f", "i", "u", "s", "w", "c"):
+            raise self.fail(name + ".dt", f"unsupported element type {dt!r}")
+        data = self.get(node, "data", name + ".")
+        if not isinstance(data, list):
+            raise self.fail(name + ".data", "must be a sequence of numbers")
+        for i, v in enumerate(data):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise self.fail(f"{name}.data", f"item {i} is not a number: {v!r}")
+        if len(data) != rows * cols:
+            raise self.fail(f"{name}.data", f"has {len(data)} numbers for a {rows}x{cols} matrix")
+        a = np.array(data, dtype=np.float64).reshape(rows, cols)
+        if not np.all(np.isfinite(a)):
+            raise self.fail(name, "must be finite")
+        if shapes is not None and (rows, cols) not in shapes:
+            raise self.fail(name, f"must be {' or '.join(f'{r}x{c}' for r, c in shapes)}, got {rows}x{cols}")
+        return a
+
+    def errors(self, name: str) -> tuple[float, ...]:
+        a = self.matrix(name, required=False)
+        if a is None or a.size == 0:
+            return ()
+        if a.ndim != 2 or min(a.shape) != 1 or np.any(a < 0):
+            raise self.fail(name, "must be a column of non-negative numbers")
+        return tuple(float(v) for v in a.ravel())
+
+    def board(self, name: str) -> BoardSpec | None:
+        node = self.get(self.root, name, required=False)
+        if node is None:
+            return None
+        if not isinstance(node, Mapping):
+            raise self.fail(name, "must be a mapping")
+        prefix = name + "."
+        pattern = self.string(node, "pattern", prefix)
+        size = None
+        if "width" in node or "height" in node:
+            size = (self.integer(node, "width", prefix), self.integer(node, "height", prefix))
+        try:
+            return BoardSpec(
+                pattern=pattern,
+                size=size,
+                spacing_m=self.number(node, "spacing_m", prefix),
+                marker_m=self.number(node, "marker_m", prefix, required=False),
+                dictionary=self.string(node, "dictionary", prefix, required=False) or "",
+            )
+        except CalibrationError as exc:
+            field_name, _, detail = str(exc).partition(": ")
+            raise self.fail(name + field_name.removeprefix("board"), detail) from None
+
+
+def _read_text(path: Path) -> str:
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise CalibrationFileError(path, "", "no such file") from None
+    except OSError as exc:
+        raise CalibrationFileError(path, "", f"cannot be read ({exc.strerror})") from None
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise CalibrationFileError(path, "", "not a text (UTF-8) file") from None
+
+
+def _dist_from(reader: _Reader) -> np.ndarray:
+    a = reader.matrix("distortion_coefficients")
+    if a is None:
+        raise reader.fail("distortion_coefficients", "missing")
+    if a.size and min(a.shape) != 1:
+        raise reader.fail("distortion_coefficients", f"must be a row or column, got {a.shape[0]}x{a.shape[1]}")
+    dist = a.ravel()
+    if dist.size not in (0, 4, 5, 8, 12, 14):
+        raise reader.fail("distortion_coefficients", f"OpenCV takes 0, 4, 5, 8, 12 or 14 coefficients, got {dist.size}")
+    if "distortion_model" in reader.root:
+        model = reader.string(reader.root, "distortion_model")
+        if model not in _ROS_MODELS:
+            raise reader.fail(
+                "distortion_model", f"unsupported {model!r} (supported: {', '.join(_ROS_MODELS)})"
+            )
+        if dist.size not in _ROS_MODELS[model]:
+            raise reader.fail("distortion_coefficients", f"{dist.size} coefficients for the {model} model")
+    return dist
+
+
+def load_camera_with_meta(
+    path: str | os.PathLike[str], *, image_size: tuple[int, int] | None = None
+) -> tuple[CameraModel, CalibrationMeta]:
+    """Load a calibration file (ours, any OpenCV FileStorage YAML, or ROS ``camera_info``).
+
+    Parameters
+    ----------
+    path:
+        The file.
+    image_size:
+        ``(width, height)`` of the images the model will be used on; a file for another size is
+        an error (a calibration does not carry over to another resolution or crop).
+
+    Returns
+    -------
+    The model (named after ``camera_name``, else the file's stem) and what the file says about
+    the calibration.
+
+    Raises
+    ------
+    CalibrationFileError
+        Naming the file and the field: empty, not YAML, missing or malformed fields, wrong
+        shapes, non-numeric values, an inconsistent model, or another image size.
+    """
+    path = Path(path)
+    try:
+        root = parse(_read_text(path))
+    except YamlSubsetError as exc:
+        raise CalibrationFileError(path, "", f"not a calibration file ({exc})") from None
+    reader = _Reader(path, root)
+    width = reader.integer(root, "image_width")
+    height = reader.integer(root, "image_height")
+    if width <= 0 or height <= 0:
+        raise reader.fail("image_width" if width <= 0 else "image_height", "must be positive")
+    if image_size is not None and (width, height) != tuple(image_size):
+        raise reader.fail(
+            "image_width" if width != image_size[0] else "image_height",
+            f"the file is for {width}x{height} images, the camera gives {image_size[0]}x{image_size[1]}",
+        )
+    K = reader.matrix("camera_matrix", [(3, 3)])
+    dist = _dist_from(reader)
+    rvec = reader.matrix("rvec", [(3, 1), (1, 3)], required=False)
+    tvec = reader.matrix("tvec", [(3, 1), (1, 3)], required=False)
+    if (rvec is None) != (tvec is None):
+        raise reader.fail("tvec" if tvec is None else "rvec", "rvec and tvec must be given together")
+    name = reader.string(root, "camera_name", required=False)
+    try:
+        model = CameraModel(
+            K=K,
+            dist=dist,
+            image_size=(width, height),
+            rvec=np.zeros(3) if rvec is None else rvec,
+            tvec=np.zeros(3) if tvec is None else tvec,
+            name=path.stem if name is None else name,
+        )
+    except CalibrationError as exc:
+        field_name, _, detail = str(exc).partition(": ")
+        fields = {"K": "camera_matrix", "dist": "distortion_coefficients"}
+        raise reader.fail(fields.get(field_name, field_name), detail) from None
+    date = reader.string(root, "calibration_date", required=False)
+    if date is not None:
+        try:
+            datetime.fromisoformat(date)
+        except ValueError:
+            raise reader.fail("calibration_date", f"not ISO 8601: {date!r}") from None
+    flags = reader.strings("model_flags")
+    for flag in flags:
+        if not _FLAG.match(flag):
+            raise reader.fail("model_flags", f"{flag!r} is not a lower-case name")
+    views = reader.strings("views")
+    per_view = reader.errors("per_view_reprojection_errors")
+    if views and per_view and len(views) != len(per_view):
+        raise reader.fail("per_view_reprojection_errors", f"{len(per_view)} errors for {len(views)} views")
+    rms = reader.number(root, "avg_reprojection_error", required=False)
+    ext_rms = reader.number(root, "extrinsics_reprojection_error", required=False)
+    for field_name, value in (("avg_reprojection_error", rms), ("extrinsics_reprojection_error", ext_rms)):
+        if value is not None and value < 0:
+            raise reader.fail(field_name, "must not be negative")
+    meta = CalibrationMeta(
+        date=date,
+        board=reader.board("board"),
+        flags=flags,
+        rms_px=rms,
+        per_view_errors_px=per_view,
+        views=views,
+        views_rejected=reader.strings("views_rejected"),
+        extrinsics_board=reader.board("extrinsics_board"),
+        extrinsics_rms_px=ext_rms,
+        floor_errors_m=reader.errors("floor_errors_m"),
+        notes=reader.string(root, "notes", required=False) or "",
+    )
+    return model, meta
+
+
+def load_camera(path: str | os.PathLike[str], *, image_size: tuple[int, int] | None = None) -> CameraModel:
+    """Load the camera model of a calibration file; see :func:`load_camera_with_meta`."""
+    return load_camera_with_meta(path, image_size=image_size)[0]
