@@ -1,0 +1,222 @@
+"""Fixed-radius neighbour search on a uniform grid, vectorised, cost linear in the number of robots.
+
+Points are binned into cells of side ``r`` (a hair wider, against rounding) and sorted by cell
+key (x fastest). The cells ``x-1 .. x+1`` of one row of the grid are then contiguous in the sorted
+order, so the candidates of a point are a few contiguous ranges of that order. Each unordered pair
+is measured once: a point looks only at later points (the rest of its own row range and the rows
+with larger keys, half of the ``3^l`` cell stencil). Range starts come from a dense table of cell
+starts (a binary search when the grid is sparse). With ``c`` robots per cell the work is
+``O(N 3^l c / 2)`` plus one sort of ``N`` integer keys: linear at a given density, instead of the
+``O(N^2)`` of all pairs. Robots are bodies (a Khepera is 7 cm wide), so ``c`` is bounded in
+practice; a degenerate pile of robots on one spot costs quadratic time, but the candidates are
+expanded in chunks, so memory stays bounded. The ``k`` nearest are then picked by scatter-minimum
+(:func:`numpy.minimum.at`), which needs no grouping, in the sorted index space, where both ends of
+a pair are close in memory.
+
+Distances are compared as ``squared_norm(p_i - p_j) < r * r``, the same expression the per-robot
+view uses (:func:`control.local_view.sense`), so both agree on every boundary case.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from control.errors import ControlError
+from control.tasks import squared_norm
+
+#: Up to this many grid cells per robot, cell starts live in a dense table; beyond, the grid is
+#: sparse and ranges are found by binary search (same result, ``O(N log N)``).
+_DENSE_CELLS_PER_POINT = 8
+#: Candidate pairs per chunk of the expansion (a chunk holds whole points, so it may exceed it).
+_CHUNK_PAIRS = 65536
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """The ``k`` nearest neighbours within ``r`` of every robot.
+
+    Attributes
+    ----------
+    indices:
+        ``(N, k)`` int64 robot indices, closest first (equal distances: lower index first),
+        padded with -1.
+    squared_distances:
+        ``(N, k)`` their squared distances, m^2, padded with ``inf``.
+    counts:
+        ``(N,)`` int64 number of robots strictly within ``r`` (all of them, not capped at ``k``).
+    """
+
+    indices: np.ndarray
+    squared_distances: np.ndarray
+    counts: np.ndarray
+
+
+def _check(positions: np.ndarray, r: float) -> np.ndarray:
+    positions = np.asarray(positions, dtype=float)
+    if positions.ndim != 2 or positions.shape[1] not in (2, 3):
+        raise ControlError(f"positions must have shape (N, 2) or (N, 3), got {positions.shape}")
+    if not np.isfinite(positions).all():
+        raise ControlError("positions contain NaN or infinite values")
+    if not (np.isfinite(r) and r > 0.0):
+        raise ControlError(f"interaction range r = {r} must be a positive finite number")
+    return positions
+
+
+@np.errstate(under="ignore")
+def _grid_pairs(
+    positions: np.ndarray, r: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every unordered pair within ``r``, once, in cell-sorted index space.
+
+    Returns ``order`` (``(N,)``, sorted position -> caller's index) and ``a``, ``b``, ``d2``
+    (``(P,)``): sorted positions ``a < b`` with ``squared_norm(p_a - p_b) < r * r``.
+    """
+    n, dim = positions.shape
+    # Cells a hair wider than r, so rounding can never put two points closer than r two cells
+    # apart. Coordinates are shifted to be >= 0, so truncation is floor; +1 leaves a margin cell.
+    inv_cell = 1.0 / (r * (1.0 + 1e-9))
+    lo = positions.min(axis=0)
+    with np.errstate(over="ignore"):  # an absurd span overflows to inf and is refused below
+        cells_bound = float(np.prod((positions.max(axis=0) - lo) * inv_cell + 3.0))
+    if not cells_bound < 2.0**62:
+        raise ControlError(f"positions span too many cells of size r = {r} for a grid")
+    cells = [((positions[:, a] - lo[a]) * inv_cell).astype(np.int64) + 1 for a in range(dim)]
+    shape = [int(c.max()) + 2 for c in cells]  # and a margin cell on the far side
+    n_cells = float(np.prod(np.array(shape, dtype=float)))
+    strides = np.concatenate(([1], np.cumprod(shape[:-1]))).astype(np.int64)
+    keys = cells[0]
+    for axis in range(1, dim):
+        keys = keys + cells[axis] * strides[axis]
+    order = np.argsort(keys)  # any order within a cell will do (ties are broken by id later)
+    sorted_keys = keys[order]
+    # One coordinate per contiguous array: gathers from 1-D arrays are far faster than rows.
+    coords = [positions[:, axis][order] for axis in range(dim)]
+    # Row offsets (in the axes other than x) with a larger key: their x-1 .. x+1 ranges hold
+    # only later points. The own row (offset 0) is scanned from the point itself onward.
+    offsets = [np.dot(off, strides[1:]) for off in itertools.product((-1, 0, 1), repeat=dim - 1)]
+    later = np.array([0] + sorted(o for o in offsets if o > 0), dtype=np.int64)
+    centre = sorted_keys[:, None] + later[None, :]
+    if n_cells <= _DENSE_CELLS_PER_POINT * n + 1024:
+        # Dense table of the cells' first points: range lookups are plain gathers.
+        count = np.bincount(sorted_keys, minlength=int(n_cells))
+        first_in_cell = np.cumsum(count) - count
+        start = first_in_cell[centre - 1]
+        stop = first_in_cell[centre + 1] + count[centre + 1]
+    else:
+        # Sparse grid (robots far apart): binary search in the sorted keys instead.
+        start = np.searchsorted(sorted_keys, centre - 1, side="left")
+        stop = np.searchsorted(sorted_keys, centre + 1, side="right")
+    start[:, 0] = np.arange(1, n + 1)  # own row: only the points after this one
+    length = np.maximum(stop - start, 0)
+    candidates = sum(length[:, c] for c in range(len(later)))
+    # Chunks of points with about _CHUNK_PAIRS candidates each keep the work arrays in cache
+    # (about 1.5x faster at 100 000 robots) and bound the memory in dense clusters.
+    reach = np.cumsum(candidates)
+    bounds = np.unique(np.searchsorted(reach, np.arange(0, reach[-1], _CHUNK_PAIRS), "right"))
+    bounds = np.append(bounds[bounds < n], n)
+    if bounds[0] != 0:
+        bounds = np.insert(bounds, 0, 0)
+    r2 = r * r
+    pieces = []
+    for lo_pt, hi_pt in zip(bounds[:-1], bounds[1:], strict=True):
+        seg_start = start[lo_pt:hi_pt].ravel()
+        seg_length = length[lo_pt:hi_pt].ravel()
+        per_point = candidates[lo_pt:hi_pt]
+        # Expand the ranges into candidate pairs (a, b), both in sorted order, a < b.
+        first = np.cumsum(seg_length) - seg_length
+        total = int(first[-1] + seg_length[-1])
+        b = np.arange(total) - np.repeat(first - seg_start, seg_length)
+        # a is non-decreasing, so p[a] is a repeat (cheaper than a gather).
+        delta = [c[b] - np.repeat(c[lo_pt:hi_pt], per_point) for c in coords]
+        d2 = delta[0] * delta[0]
+        for extra in delta[1:]:
+            d2 = d2 + extra * extra
+        keep = np.flatnonzero(d2 < r2)
+        a = np.repeat(np.arange(lo_pt, hi_pt), per_point)
+        pieces.append((a[keep], b[keep], d2[keep]))
+    a, b, d2 = (np.concatenate(part) for part in zip(*pieces, strict=True))
+    return order, a, b, d2
+
+
+def edges_within(positions: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """The edges of the paper's r-graph (Sec. II): pairs strictly closer than ``r``.
+
+    Parameters
+    ----------
+    positions:
+        ``(N, l)`` positions, m, ``l`` = 2 or 3.
+    r:
+        Range, m.
+
+    Returns
+    -------
+    edges:
+        ``(E, 2)`` int64 robot indices ``i < j``, sorted by ``i`` then ``j``.
+    d2:
+        ``(E,)`` squared distances ``squared_norm(p_i - p_j)``, m^2.
+    """
+    positions = _check(positions, r)
+    if positions.shape[0] == 0:
+        return np.empty((0, 2), dtype=np.int64), np.empty(0)
+    order, a, b, d2 = _grid_pairs(positions, r)
+    i, j = order[a], order[b]
+    edges = np.stack([np.minimum(i, j), np.maximum(i, j)], axis=1)
+    sort = np.lexsort((edges[:, 1], edges[:, 0]))
+    return edges[sort], d2[sort]
+
+
+def nearest_within(positions: np.ndarray, r: float, k: int) -> Neighbours:
+    """The ``k`` nearest robots strictly within ``r`` of every robot, sorted by distance.
+
+    Parameters
+    ----------
+    positions:
+        ``(N, l)`` positions, m.
+    r:
+        Interaction range, m.
+    k:
+        How many to return per robot (``>= 0``).
+    """
+    if k < 0:
+        raise ControlError(f"k = {k} must be >= 0")
+    positions = _check(positions, r)
+    n = positions.shape[0]
+    if n == 0:
+        return Neighbours(
+            np.full((0, k), -1, dtype=np.int64), np.full((0, k), np.inf), np.zeros(0, np.int64)
+        )
+    order, a, b, d2 = _grid_pairs(positions, r)
+    # Work in the cell-sorted index space, where a pair's two ends are close in memory, with
+    # the callers' ids only to break ties; each pair is seen from both ends (a, b) and (b, a).
+    id_a, id_b = order[a], order[b]
+    rem_a, rem_b = d2, d2.copy()
+    never = np.iinfo(np.int64).max
+    columns, distances = [], []
+    for _ in range(k):
+        # Per row, the smallest (distance, id): scatter-min of distances, then of tied ids.
+        best = np.full(n, np.inf)
+        np.minimum.at(best, a, rem_a)
+        np.minimum.at(best, b, rem_b)
+        hit_a = np.flatnonzero(rem_a == best[a])
+        hit_b = np.flatnonzero(rem_b == best[b])
+        best_id = np.full(n, never)
+        np.minimum.at(best_id, a[hit_a], id_b[hit_a])
+        np.minimum.at(best_id, b[hit_b], id_a[hit_b])
+        rem_a[hit_a[id_b[hit_a] == best_id[a[hit_a]]]] = np.inf
+        rem_b[hit_b[id_a[hit_b] == best_id[b[hit_b]]]] = np.inf
+        columns.append(np.where(best < np.inf, best_id, -1))
+        distances.append(best)
+    # Back to the callers' order.
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n)
+    counts = (np.bincount(a, minlength=n) + np.bincount(b, minlength=n))[rank].astype(np.int64)
+    if k == 0:
+        return Neighbours(np.full((n, 0), -1, np.int64), np.full((n, 0), np.inf), counts)
+    return Neighbours(
+        np.column_stack([c[rank] for c in columns]),
+        np.column_stack([c[rank] for c in distances]),
+        counts,
+    )

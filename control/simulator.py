@@ -1,0 +1,316 @@
+"""A kinematic world: a fleet controller drives vehicles tick by tick on a simulated clock.
+
+One tick at time ``t = k dt`` (seconds): the sensor measures the true state (noise, delay), the
+controller turns the measured positions and their finite-difference velocities into desired world
+velocities, the vehicle model turns those into commands (saturated, quantised), the metrics are taken
+on the true positions, the tick is yielded, and the world integrates the commands over ``dt``.
+Everything is deterministic given the seed: the only randomness is the sensor's generator.
+
+Frames and units: world frame, metres, seconds, radians.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+from control import metrics
+from control.errors import ConfigError
+from control.interface import FleetController, Obstacles, Rendezvous
+from control.noise import MeasurementNoise, Sensor
+from control.vehicles import Vehicle
+
+
+class SimClock:
+    """Simulated time: starts at 0 and advances by ``dt`` seconds per tick."""
+
+    def __init__(self, dt: float) -> None:
+        if not (math.isfinite(dt) and dt > 0):
+            raise ConfigError(f"dt must be a positive number of seconds, got {dt!r}")
+        self.dt = float(dt)
+        self.ticks = 0
+
+    @property
+    def now(self) -> float:
+        """Current time, seconds: ``ticks * dt`` (no accumulated rounding), to the nanosecond."""
+        return round(self.ticks * self.dt, 9)
+
+    def advance(self) -> float:
+        """Move one tick ahead; returns the new time (s)."""
+        self.ticks += 1
+        return self.now
+
+
+@dataclass(frozen=True)
+class World:
+    """The mission and the measurement model of a simulated run.
+
+    Parameters
+    ----------
+    d, r:
+        Lattice scale and interaction range, metres (for the metrics).
+    dt:
+        Control period, seconds (the paper: 0.1).
+    rendezvous:
+        Rendez-vous point, or ``None`` for free flocking.
+    obstacles:
+        Obstacles; ``None`` means none.
+    noise:
+        Measurement noise and delay.
+    """
+
+    d: float = 0.25
+    r: float = 0.30
+    dt: float = 0.1
+    rendezvous: Rendezvous | None = None
+    obstacles: Obstacles | None = None
+    noise: MeasurementNoise = field(default_factory=MeasurementNoise)
+
+    def __post_init__(self) -> None:
+        for name in ("d", "r", "dt"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"World.{name} must be a positive number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What happened in one tick, as plain data a recorder can log.
+
+    Attributes
+    ----------
+    step, t:
+        Tick index and time, seconds.
+    positions, headings:
+        True state at ``t``: ``(N, l)`` metres, ``(N,)`` radians (zeros for integrators).
+    measured:
+        ``(N, l)`` positions the controller saw, metres.
+    velocity:
+        ``(N, l)`` desired world velocity from the controller, m/s.
+    command:
+        Vehicle command: ``(N, 2)`` (v m/s, omega rad/s) for unicycles, ``(N, l)`` velocity for
+        integrators.
+    tasks, targets:
+        The controller's active tasks and their other parties (see ``ControlOutput``).
+    metrics:
+        Flocking metrics of the true positions.
+    """
+
+    step: int
+    t: float
+    positions: np.ndarray
+    headings: np.ndarray
+    measured: np.ndarray
+    velocity: np.ndarray
+    command: np.ndarray
+    tasks: np.ndarray
+    targets: np.ndarray
+    metrics: metrics.FlockMetrics
+
+
+def run(
+    controller: FleetController,
+    vehicle: Vehicle,
+    positions: np.ndarray,
+    headings: np.ndarray | None,
+    world: World,
+    steps: int,
+    *,
+    rng: np.random.Generator | int | None = None,
+) -> Iterator[Tick]:
+    """Simulate ``steps`` ticks, yielding one :class:`Tick` each.
+
+    Parameters
+    ----------
+    controller:
+        Any fleet controller (NSB, Olfati-Saber).
+    vehicle:
+        The vehicle model shared by the fleet.
+    positions:
+        ``(N, l)`` start positions, metres; ``l`` must match the vehicle's dimension.
+    headings:
+        ``(N,)`` start headings, radians; ``None`` means zeros.
+    world:
+        Mission, metric parameters, period and measurement model.
+    steps:
+        Number of ticks.
+    rng:
+        Seed or generator of the measurement noise.
+    """
+    p = np.array(positions, dtype=float)
+    if p.ndim != 2 or p.shape[1] != vehicle.dim:
+        raise ConfigError(f"positions must be (N, {vehicle.dim}) for this vehicle, got {p.shape}")
+    h = np.zeros(len(p)) if headings is None else np.array(headings, dtype=float)
+    if h.shape != (len(p),):
+        raise ConfigError(f"headings must be ({len(p)},), got {h.shape}")
+    if steps < 0:
+        raise ConfigError(f"steps must be >= 0, got {steps}")
+    obstacles = world.obstacles if world.obstacles is not None else Obstacles.none(p.shape[1])
+    sensor = Sensor(world.noise, rng)
+    clock = SimClock(world.dt)
+    previous: np.ndarray | None = None
+    residual: np.ndarray | None = None
+    for k in range(steps):
+        t = clock.now
+        measured, measured_h = sensor.measure(p, h)
+        vel_measured = np.zeros_like(p) if previous is None else (measured - previous) / world.dt
+        previous = measured
+        out = controller.step(measured, vel_measured, t, world.rendezvous, obstacles)
+        command, residual = vehicle.command(out.velocity, measured_h, residual)
+        point = None if world.rendezvous is None else world.rendezvous.at(t)[0]
+        yield Tick(
+            step=k,
+            t=t,
+            positions=p,
+            headings=h,
+            measured=measured,
+            velocity=out.velocity,
+            command=command,
+            tasks=out.tasks,
+            targets=out.targets,
+            metrics=metrics.measure(p, world.d, world.r, point),
+        )
+        p, h = vehicle.integrate(p, h, command, world.dt)
+        clock.advance()
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """Figures of a whole run, SI units.
+
+    Attributes
+    ----------
+    final:
+        Metrics of the last tick.
+    convergence_time:
+        First time (s) after which ``E / d^2`` stayed below the threshold to the end, or ``None``.
+    connected_time:
+        First time (s) after which the r-graph stayed connected to the end, or ``None``.
+    min_distance:
+        Smallest distance between two robots over all ticks, metres.
+    collision_ticks:
+        Number of ticks with two robots closer than a robot diameter (7 cm).
+    max_components:
+        Largest number of r-graph components over the run (``final.components`` is the last).
+    steps, sim_time, wall_time:
+        Ticks simulated, simulated seconds, and wall-clock seconds taken.
+    final_positions, final_headings:
+        True state at the last tick.
+    """
+
+    final: metrics.FlockMetrics
+    convergence_time: float | None
+    connected_time: float | None
+    min_distance: float
+    collision_ticks: int
+    max_components: int
+    steps: int
+    sim_time: float
+    wall_time: float
+    final_positions: np.ndarray
+    final_headings: np.ndarray
+
+
+def simulate(
+    controller: FleetController,
+    vehicle: Vehicle,
+    positions: np.ndarray,
+    headings: np.ndarray | None,
+    world: World,
+    steps: int,
+    *,
+    rng: np.random.Generator | int | None = None,
+    threshold: float = 0.01,
+    progress: Callable[[int, int], None] | None = None,
+) -> RunSummary:
+    """Run :func:`run` to the end and summarise it.
+
+    Parameters
+    ----------
+    threshold:
+        Level of the normalised deviation energy ``E / d^2`` for the convergence time.
+    progress:
+        Called with ``(done, total)`` ticks after each tick.
+    """
+    if steps < 1:
+        raise ConfigError(f"steps must be >= 1, got {steps}")
+    start = time.perf_counter()
+    tracker = metrics.ConvergenceTracker(threshold)
+    connected = metrics.ConvergenceTracker(1.5)  # components < 1.5: connected from then on
+    closest = math.inf
+    collisions = 0
+    worst_components = 0
+    for tick in run(controller, vehicle, positions, headings, world, steps, rng=rng):
+        m = tick.metrics
+        tracker.update(tick.t, m.deviation_energy_normalized)
+        connected.update(tick.t, m.components)
+        closest = min(closest, m.min_distance)
+        collisions += m.min_distance < metrics.ROBOT_DIAMETER
+        worst_components = max(worst_components, m.components)
+        if progress is not None:
+            progress(tick.step + 1, steps)
+    m = tick.metrics  # the last tick: steps >= 1 was checked above
+    return RunSummary(
+        final=m,
+        convergence_time=tracker.time,
+        connected_time=connected.time,
+        min_distance=closest,
+        collision_ticks=int(collisions),
+        max_components=worst_components,
+        steps=steps,
+        sim_time=tick.t,
+        wall_time=time.perf_counter() - start,
+        final_positions=tick.positions,
+        final_headings=tick.headings,
+    )
+
+
+def random_start(
+    n: int,
+    dim: int,
+    side: float,
+    min_spacing: float,
+    rng: np.random.Generator | int | None = None,
+    centre: np.ndarray | None = None,
+) -> np.ndarray:
+    """``(n, dim)`` random positions in a square (cube) of ``side`` metres, pairwise >= ``min_spacing``.
+
+    Dart throwing: candidates are drawn uniformly and kept when no kept point lies closer than
+    ``min_spacing``, looked up in a hash grid of cells of that size, so each candidate costs O(1)
+    and the whole draw O(n). Raises :class:`ConfigError` when ``200 n + 1000`` candidates did not
+    place ``n`` robots (the area is too small for them).
+    """
+    rng = np.random.default_rng(rng)
+    c = np.zeros(dim) if centre is None else np.asarray(centre, dtype=float)
+    kept = np.empty((n, dim))
+    cells: dict[tuple[int, ...], list[int]] = {}
+    offsets = list(itertools.product((-1, 0, 1), repeat=dim))
+    count = 0
+    budget = 200 * n + 1000
+    while count < n and budget > 0:
+        batch = rng.uniform(-side / 2, side / 2, size=(min(budget, 4 * (n - count) + 16), dim))
+        budget -= len(batch)
+        keys = np.floor(batch / min_spacing).astype(np.int64)
+        for candidate, key in zip(batch, keys.tolist()):
+            near = [j for off in offsets for j in cells.get(tuple(k + o for k, o in zip(key, off)), ())]
+            if near and np.min(np.sum((kept[near] - candidate) ** 2, axis=1)) < min_spacing**2:
+                continue
+            kept[count] = candidate
+            cells.setdefault(tuple(key), []).append(count)
+            count += 1
+            if count == n:
+                break
+    if count < n:
+        raise ConfigError(
+            f"cannot place {n} robots {min_spacing} m apart in a {side} m start area: enlarge it"
+        )
+    return kept + c
+
+
+def random_headings(n: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
+    """``(n,)`` headings uniform in ``[-pi, pi)``, radians."""
+    return np.random.default_rng(rng).uniform(-np.pi, np.pi, size=n)

@@ -1,0 +1,175 @@
+"""``flocklab sim``: run a flocking scenario in the kinematic simulator and report its metrics."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from control.errors import ConfigError
+from control.simulator import RunSummary
+from flocklab import scenario as scen
+from flocklab.cli import CliError
+from flocklab.progress import Progress
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``sim`` sub-command."""
+    parser = subparsers.add_parser(
+        "sim",
+        help="run a flocking scenario in the kinematic simulator",
+        description="Simulate a flocking scenario (a built-in name or a TOML file) and print the "
+        "final deviation energy, lattice tolerance, connectivity, minimum distance and "
+        f"convergence time. Built-in scenarios: {', '.join(scen.builtin_names())}.",
+    )
+    parser.add_argument("scenario", help="built-in scenario name or path to a scenario TOML file")
+    parser.add_argument("--agents", type=int, metavar="N",
+                        help="number of robots; the start area grows so the density stays the scenario's")
+    parser.add_argument("--dim", type=int, choices=(2, 3), help="space dimension (3 needs --vehicle integrator)")
+    parser.add_argument("--vehicle", choices=scen.VEHICLES, help="vehicle model of every robot")
+    parser.add_argument("--controller", choices=scen.CONTROLLERS,
+                        help="nsb (the paper's) or olfati (Olfati-Saber 2006, Algorithm 2)")
+    parser.add_argument("--rendezvous", metavar="X,Y[,Z]|none",
+                        help="rendez-vous point in metres, or 'none' for flocking without one "
+                        "(write --rendezvous=-1,0 when the first coordinate is negative)")
+    parser.add_argument("--moving-rendezvous", metavar="VX,VY[,VZ]",
+                        help="make the rendez-vous point move at this velocity, m/s, from its position "
+                        "at t = 0 (the scenario's or --rendezvous)")
+    parser.add_argument("--obstacle", action="append", metavar="X,Y[,Z],RADIUS", default=[],
+                        help="a circular obstacle: centre and radius in metres (repeatable; write "
+                        "--obstacle=-0.5,0,0.05 when the first coordinate is negative)")
+    parser.add_argument("--steps", type=int, help="number of control periods to simulate (default: the scenario's)")
+    parser.add_argument("--dt", type=float, help="control period in seconds (default: the scenario's, 0.1 in the built-ins)")
+    parser.add_argument("--seed", type=int, help="seed of the random start and of the noise (default: the scenario's)")
+    parser.add_argument("--noise", action="store_true", default=None,
+                        help="measurement noise of the paper's vision system (0.5 cm, 1 deg)")
+    parser.add_argument("--delay", type=int, metavar="TICKS", help="measurement delay in control periods")
+    parser.add_argument("--json", action="store_true", help="print one JSON object (SI units) instead of a summary")
+    parser.set_defaults(handler=run)
+
+
+def _vector(option: str, text: str, dims: tuple[int, ...]) -> tuple[float, ...]:
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise CliError(f"{option} {text!r}: expected comma-separated numbers") from None
+    if len(values) not in dims or not all(math.isfinite(v) for v in values):
+        want = " or ".join(str(d) for d in dims)
+        raise CliError(f"{option} {text!r}: expected {want} finite numbers")
+    return values
+
+
+def _scenario(args: argparse.Namespace) -> scen.Scenario:
+    """The scenario file with the options applied; errors name the option or the file's field."""
+    for option, value, low in (("--agents", args.agents, 1), ("--steps", args.steps, 1), ("--delay", args.delay, 0)):
+        if value is not None and value < low:
+            raise CliError(f"{option} {value}: must be >= {low}")
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        raise CliError(f"--dt {args.dt}: must be a positive number of seconds")
+    try:
+        base = scen.load(args.scenario)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+    dim = base.dim if args.dim is None else args.dim
+    rendezvous: Any = "keep"
+    if args.rendezvous is not None:
+        rendezvous = None if args.rendezvous == "none" else _vector("--rendezvous", args.rendezvous, (dim,))
+    velocity = None
+    if args.moving_rendezvous is not None:
+        velocity = _vector("--moving-rendezvous", args.moving_rendezvous, (dim,))
+        if rendezvous is None or (rendezvous == "keep" and base.rendezvous is None):
+            raise CliError("--moving-rendezvous needs a rendez-vous point (--rendezvous X,Y)")
+    obstacles = None
+    if args.obstacle:
+        obstacles = []
+        for text in args.obstacle:
+            values = _vector("--obstacle", text, (dim + 1,))
+            if values[-1] <= 0:
+                raise CliError(f"--obstacle {text!r}: the radius must be positive")
+            obstacles.append(scen.Obstacle(values[:-1], values[-1]))
+        obstacles = tuple(obstacles)
+    try:
+        return scen.with_overrides(
+            base, agents=args.agents, dim=args.dim, vehicle=args.vehicle, controller=args.controller,
+            rendezvous=rendezvous, rendezvous_velocity=velocity, obstacles=obstacles, steps=args.steps,
+            dt=args.dt, seed=args.seed, noise=args.noise, delay_ticks=args.delay,
+        )
+    except ConfigError as exc:
+        option = "--vehicle/--dim" if "unicycles move in the plane" in str(exc) else "options"
+        raise CliError(f"{option}: {exc}") from None
+
+
+def _number(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def report(sc: scen.Scenario, summary: RunSummary) -> dict[str, Any]:
+    """The run's figures as a JSON-ready dict, SI units (metres, m^2, seconds)."""
+    f = summary.final
+    return {
+        "scenario": sc.name,
+        "agents": sc.agents,
+        "dim": sc.dim,
+        "vehicle": sc.vehicle,
+        "controller": sc.controller,
+        "seed": sc.seed,
+        "dt": sc.dt,
+        "steps": summary.steps,
+        "sim_time": round(summary.sim_time, 9),
+        "d": sc.d,
+        "r": sc.r,
+        "deviation_energy": f.deviation_energy,
+        "deviation_energy_normalized": f.deviation_energy_normalized,
+        "delta": f.delta,
+        "edges": f.edges,
+        "components": f.components,
+        "connected_time": summary.connected_time,
+        "min_distance": _number(summary.min_distance),
+        "final_min_distance": _number(f.min_distance),
+        "collisions": summary.collision_ticks,
+        "centroid_to_rendezvous": f.centroid_to_rendezvous,
+        "convergence_threshold": sc.convergence_threshold,
+        "convergence_time": summary.convergence_time,
+        "wall_time": summary.wall_time,
+    }
+
+
+def _summary_text(data: dict[str, Any]) -> str:
+    def m(x: float | None) -> str:
+        return "-" if x is None else f"{x * 100:.2f} cm"
+
+    conv = data["convergence_time"]
+    rv = data["centroid_to_rendezvous"]
+    lines = [
+        f"scenario {data['scenario']}: {data['agents']} {data['vehicle']}s in {data['dim']}-D, "
+        f"controller {data['controller']}, seed {data['seed']}, {data['steps']} steps of {data['dt']} s",
+        f"  deviation energy E   {data['deviation_energy']:.3e} m^2   E/d^2 {data['deviation_energy_normalized']:.4f}",
+        f"  lattice tolerance    {m(data['delta'])}   edges {data['edges']}   components {data['components']}"
+        + (f" (connected since {data['connected_time']:.1f} s)" if data["connected_time"] is not None else ""),
+        f"  minimum distance     {m(data['min_distance'])} over the run ({data['collisions']} ticks with a collision)",
+        f"  centroid to rv point {m(rv) if rv is not None else 'no rendez-vous'}",
+        f"  convergence time     "
+        + (f"{conv:.1f} s (E/d^2 < {data['convergence_threshold']})" if conv is not None else
+           f"not converged (E/d^2 < {data['convergence_threshold']})"),
+        f"  wall time            {data['wall_time']:.2f} s for {data['sim_time'] + data['dt']:.1f} s simulated",
+    ]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``flocklab sim``."""
+    sc = _scenario(args)
+    try:
+        with Progress(sc.steps, "steps") as bar:
+            summary = scen.simulate_scenario(sc, progress=bar.update_to)
+    except ConfigError as exc:
+        raise CliError(str(exc), 2) from None
+    data = report(sc, summary)
+    if args.json:
+        json.dump(data, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(_summary_text(data))
+    return 0

@@ -1,0 +1,102 @@
+"""Flocking metrics on hand-made configurations with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from control import metrics
+
+D, R = 0.25, 0.30
+
+
+def test_equilateral_triangle_is_an_alpha_lattice() -> None:
+    p = np.array([[0.0, 0.0], [D, 0.0], [D / 2, D * math.sqrt(3) / 2]])
+    m = metrics.measure(p, D, R, rendezvous=np.array([D / 2, D * math.sqrt(3) / 6]))
+    assert m.edges == 3 and m.components == 1
+    assert m.deviation_energy == pytest.approx(0.0, abs=1e-30)
+    assert m.delta == pytest.approx(0.0, abs=1e-15)
+    assert m.min_distance == pytest.approx(D)
+    assert m.centroid_to_rendezvous == pytest.approx(0.0, abs=1e-15)
+
+
+def test_deviation_energy_counts_each_edge_twice_over_edges_plus_one() -> None:
+    # A path of three robots with edges 0.27 and 0.22 (the ends are 0.49 apart: no edge).
+    p = np.array([[0.0, 0.0], [0.27, 0.0], [0.49, 0.0]])
+    expected = 2 * (0.02**2 + 0.03**2) / (2 + 1)
+    assert metrics.deviation_energy(p, D, R) == pytest.approx(expected)
+    assert metrics.lattice_tolerance(p, D, R) == pytest.approx(0.03)
+    m = metrics.measure(p, D, R)
+    assert m.deviation_energy == pytest.approx(expected)
+    assert m.deviation_energy_normalized == pytest.approx(expected / D**2)
+    assert m.centroid_to_rendezvous is None
+
+
+def test_edges_use_a_strict_range_and_come_sorted() -> None:
+    p = np.array([[0.0, 0.0], [0.125, 0.0], [0.375, 0.0], [0.6, 0.0]])  # 1-2 exactly 0.25 apart
+    np.testing.assert_array_equal(metrics.edges(p, 0.25), [[0, 1], [2, 3]])
+    assert metrics.edges(p[::-1], 0.5).tolist() == [[0, 1], [0, 2], [1, 2], [1, 3], [2, 3]]
+
+
+def test_components_and_labels() -> None:
+    p = np.array([[0.0, 0.0], [0.2, 0.0], [5.0, 5.0], [5.0, 5.2], [9.0, 0.0]])
+    count, labels = metrics.components(p, R)
+    assert count == 3
+    assert labels[0] == labels[1] != labels[2] == labels[3] != labels[4]
+
+
+def test_empty_and_single_robot() -> None:
+    for p in (np.empty((0, 2)), np.array([[1.0, 2.0]])):
+        m = metrics.measure(p, D, R)
+        assert m.edges == 0 and m.deviation_energy == 0.0 and m.delta == 0.0
+        assert m.min_distance == math.inf
+        assert metrics.edges(p, R).shape == (0, 2)
+    assert metrics.components(np.empty((0, 3)), R)[0] == 0
+    assert metrics.components(np.array([[1.0, 2.0]]), R)[0] == 1
+
+
+def test_min_distance_flags_a_collision_and_works_in_3d() -> None:
+    p = np.array([[0.0, 0.0, 0.0], [0.0, 0.05, 0.0], [1.0, 1.0, 1.0]])
+    assert metrics.min_distance(p) == pytest.approx(0.05)
+    assert metrics.min_distance(p) < metrics.ROBOT_DIAMETER
+
+
+def test_centroid_distance() -> None:
+    p = np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 3.0]])
+    assert metrics.centroid_distance(p, np.array([1.0, 0.0])) == pytest.approx(1.0)
+
+
+def test_convergence_time_is_the_start_of_the_final_run_below_threshold() -> None:
+    t = np.arange(8) * 0.1
+    e = np.array([5.0, 0.5, 2.0, 0.9, 0.8, 0.2, 0.1, 0.0])
+    assert metrics.convergence_time(t, e, 1.0) == pytest.approx(0.3)
+    assert metrics.convergence_time(t, e, 10.0) == pytest.approx(0.0)
+    assert metrics.convergence_time(t, np.append(e[:-1], 3.0), 1.0) is None
+    assert metrics.convergence_time(t[:0], e[:0], 1.0) is None
+
+
+@settings(max_examples=50)
+@given(st.lists(st.floats(0.0, 2.0), min_size=1, max_size=30), st.floats(0.1, 1.5))
+def test_streaming_tracker_matches_the_batch_function(values: list[float], threshold: float) -> None:
+    t = np.arange(len(values)) * 0.1
+    tracker = metrics.ConvergenceTracker(threshold)
+    for ti, v in zip(t, values):
+        tracker.update(float(ti), v)
+    expected = metrics.convergence_time(t, np.array(values), threshold)
+    assert tracker.time == expected
+
+
+@settings(max_examples=30)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 40))
+def test_kd_tree_edges_match_all_pairs(seed: int, n: int) -> None:
+    p = np.random.default_rng(seed).uniform(0, 1.0, (n, 2))
+    diff = np.linalg.norm(p[:, None] - p[None], axis=2)
+    i, j = np.nonzero(np.triu(diff < R, k=1))
+    np.testing.assert_array_equal(metrics.edges(p, R), np.stack([i, j], axis=1))
+    dev = diff[i, j] - D
+    assert metrics.deviation_energy(p, D, R) == pytest.approx(2 * np.sum(dev**2) / (len(i) + 1))
+    assert metrics.min_distance(p) == pytest.approx(np.min(diff + np.eye(n) * 9))
