@@ -1,0 +1,453 @@
+"""Many Khepera II robots, one port each, commanded together every control period.
+
+One thread per robot. pyserial is a blocking API, and a robot whose link is slow (9600 baud, a
+Bluetooth hiccup), silent (every attempt runs into its timeout) or gone (reconnect back-off) must
+block nobody but itself; a thread per port gives exactly that with the tested, synchronous
+:class:`robots.khepera.Khepera`, while the blocking reads release the GIL. An asyncio loop would
+need pyserial's file descriptors in non-blocking mode (which pyserial URLs such as ``spy://`` do
+not all offer) or still run each exchange in a thread. At tens of robots the threads cost
+nothing worth measuring (``bench/robots.py``).
+
+Each robot thread holds a mailbox of one command: :meth:`Fleet.send` overwrites it, so a robot
+that fell behind skips to the newest command instead of working through a backlog. A robot whose
+commands stop arriving for ``watchdog_timeout`` seconds is stopped by its own thread.
+
+Every control tick's outcome is plain data: :class:`TickDelivery` (which robots confirmed the
+command of that tick before the next one was sent) and :class:`RobotHealth` per robot.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from robots.errors import RobotConfigError, RobotError
+from robots.khepera import Khepera, KheperaConfig
+from robots.safety import StopReport, Watchdog, stop_until
+from robots.units import unicycle_to_wheels
+
+__all__ = ["Fleet", "FleetConfig", "RobotHealth", "Ticker", "TickDelivery"]
+
+OK, DEGRADED, LOST = "ok", "degraded", "lost"
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """Settings of a fleet; validated on construction.
+
+    Attributes
+    ----------
+    robot:
+        Link settings shared by every robot.
+    period:
+        Control period, seconds (the paper commands every 80 ms).
+    watchdog_timeout:
+        Seconds without a new command after which a robot is stopped.
+    lost_after:
+        Seconds without a valid reply after which a robot counts as lost.
+    stop_timeout:
+        Seconds a :meth:`Fleet.halt` may take in all.
+    history:
+        Number of recent ticks whose :class:`TickDelivery` is kept.
+    """
+
+    robot: KheperaConfig = field(default_factory=KheperaConfig)
+    period: float = 0.08
+    watchdog_timeout: float = 0.5
+    lost_after: float = 1.0
+    stop_timeout: float = 2.0
+    history: int = 2000
+
+    def __post_init__(self) -> None:
+        for name in ("period", "watchdog_timeout", "lost_after", "stop_timeout"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and 0 < value < 3600):
+                raise RobotConfigError(f"{name}: must be within 0..3600 s, got {value!r}")
+        if self.watchdog_timeout < self.period:
+            raise RobotConfigError(
+                f"watchdog_timeout: {self.watchdog_timeout} s is shorter than the period "
+                f"{self.period} s (every robot would be stopped between two commands)"
+            )
+        if isinstance(self.history, bool) or not isinstance(self.history, int) or self.history < 1:
+            raise RobotConfigError(f"history: must be a positive integer, got {self.history!r}")
+
+
+@dataclass(frozen=True)
+class RobotHealth:
+    """One robot's link health (a snapshot; times in seconds).
+
+    Attributes
+    ----------
+    index, port:
+        Position in the fleet and device path or URL.
+    state:
+        ``"ok"`` (its latest commands went through at the first attempt), ``"degraded"``
+        (a recent command needed retries or failed) or ``"lost"`` (port closed, or no valid reply
+        for ``lost_after`` seconds, or none yet).
+    rtt_last, rtt_median:
+        Round trip of the latest answered command and median over the recent window; NaN if none.
+    timeouts, retries, reconnects:
+        Attempts without a valid reply, attempts beyond the first, reopenings of the port.
+    last_contact:
+        ``time.monotonic()`` of the latest valid reply; NaN if none.
+    commands_confirmed:
+        Fleet commands the robot confirmed.
+    ticks_skipped:
+        Fleet commands overwritten by a newer one before this robot's thread could send them.
+    watchdog_stops:
+        Stops made because commands stopped arriving.
+    last_error:
+        Message of the latest failure, or an empty string.
+    """
+
+    index: int
+    port: str
+    state: str
+    rtt_last: float
+    rtt_median: float
+    timeouts: int
+    retries: int
+    reconnects: int
+    last_contact: float
+    commands_confirmed: int
+    ticks_skipped: int
+    watchdog_stops: int
+    last_error: str
+
+
+@dataclass(frozen=True, eq=False)
+class TickDelivery:
+    """Which robots confirmed the command of one tick before the next tick was sent.
+
+    Attributes
+    ----------
+    tick:
+        The tick number (0 for the first :meth:`Fleet.send`).
+    sent_at:
+        ``time.monotonic()`` when the tick's commands were handed to the robot threads.
+    delivered:
+        Shape ``(n,)`` bool, one per robot in fleet order.
+    latency:
+        Shape ``(n,)``: seconds from ``sent_at`` until the robot's ``d`` reply arrived; NaN where
+        the command was not confirmed within the tick.
+    """
+
+    tick: int
+    sent_at: float
+    delivered: NDArray[np.bool_]
+    latency: NDArray[np.float64]
+
+    @property
+    def all_delivered(self) -> bool:
+        """Whether every robot confirmed its command within the tick."""
+        return bool(self.delivered.all())
+
+
+class Ticker:
+    """Absolute-deadline pacing: ``for tick, lateness in Ticker(0.08, count):``.
+
+    Sleeps until ``start + tick * period`` (no busy-wait, no drift); ``lateness`` is how late the
+    tick was released, seconds. A tick that is more than one period late is released at once, and
+    the schedule is not shifted: the following ticks catch up.
+    """
+
+    def __init__(self, period: float, count: int | None = None) -> None:
+        if not period > 0:
+            raise RobotConfigError(f"period: must be positive, got {period!r}")
+        self.period = float(period)
+        self.count = count
+
+    def __iter__(self) -> Iterator[tuple[int, float]]:
+        start = time.monotonic()
+        tick = 0
+        while self.count is None or tick < self.count:
+            target = start + tick * self.period
+            delay = target - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            yield tick, time.monotonic() - target
+            tick += 1
+
+
+class _RobotThread(threading.Thread):
+    """The one thread that talks to one robot: fleet commands, watchdog stops, the final halt."""
+
+    def __init__(self, index: int, robot: Khepera, config: FleetConfig) -> None:
+        super().__init__(name=f"khepera {robot.port}", daemon=True)
+        self.index = index
+        self.robot = robot
+        self.config = config
+        self._cond = threading.Condition()
+        self._pending: tuple[int, int, int] | None = None
+        self._halt_deadline: float | None = None
+        self._closing = False
+        self._watchdog = Watchdog(config.watchdog_timeout)
+        self.halted = threading.Event()
+        self.halt_error = ""
+        self.confirmed: tuple[int, float] = (-1, float("nan"))
+        """The latest confirmed fleet command: its tick and ``time.monotonic()`` of its reply."""
+        self.commands_confirmed = 0
+        self.ticks_skipped = 0
+        self.watchdog_stops = 0
+        self._clean: deque[bool] = deque(maxlen=8)
+
+    def post(self, tick: int, left: int, right: int) -> None:
+        with self._cond:
+            if self._halt_deadline is not None or self.halted.is_set():
+                raise RobotError("the fleet was halted; no more commands", port=self.robot.port)
+            if self._pending is not None:
+                self.ticks_skipped += 1
+            self._pending = (tick, left, right)
+            self._watchdog.feed(time.monotonic())
+            self._cond.notify()
+
+    def request_halt(self, deadline: float) -> None:
+        with self._cond:
+            self._pending = None
+            self._halt_deadline = deadline
+            self._cond.notify()
+
+    def close(self) -> None:
+        with self._cond:
+            self._closing = True
+            self._cond.notify()
+
+    def run(self) -> None:
+        while True:
+            job, detail = self._next_job()
+            if job == "close":
+                return
+            if job == "halt":
+                self.halt_error = stop_until(self.robot, detail)  # type: ignore[arg-type]
+                self.halted.set()
+            elif job == "watchdog":
+                self._watchdog_stop()
+            else:
+                self._send(*detail)  # type: ignore[misc]
+
+    def _next_job(self) -> tuple[str, object]:
+        """Wait for the next job; a halt comes before anything else.
+
+        Returns ``("halt", deadline)``, ``("send", (tick, left, right))``, ``("watchdog", None)``
+        or ``("close", None)``.
+        """
+        with self._cond:
+            while True:
+                if self._halt_deadline is not None:
+                    deadline, self._halt_deadline = self._halt_deadline, None
+                    self._watchdog.disarm()
+                    return "halt", deadline
+                if self._pending is not None:
+                    command, self._pending = self._pending, None
+                    return "send", command
+                if self._closing:
+                    return "close", None
+                now = time.monotonic()
+                if self._watchdog.due(now):
+                    self._watchdog.disarm()
+                    return "watchdog", None
+                self._cond.wait(self._watchdog.remaining(now))
+
+    def _send(self, tick: int, left: int, right: int) -> None:
+        try:
+            self.robot.set_wheel_speeds(left, right)
+        except RobotError:
+            self._clean.append(False)
+            return
+        self._clean.append(self.robot.last_attempts == 1)
+        self.confirmed = (tick, time.monotonic())
+        self.commands_confirmed += 1
+
+    def _watchdog_stop(self) -> None:
+        try:
+            self.robot.stop()
+        except RobotError:
+            with self._cond:  # unreachable now: try again after another timeout
+                if self._pending is None:
+                    self._watchdog.feed(time.monotonic())
+            return
+        self.watchdog_stops += 1
+
+    def health(self, lost_after: float) -> RobotHealth:
+        stats = self.robot.stats()
+        age = time.monotonic() - stats.last_contact
+        if not stats.connected or not age <= lost_after:
+            state = LOST
+        elif all(list(self._clean)):  # list(): one atomic copy of a deque another thread fills
+            state = OK
+        else:
+            state = DEGRADED
+        return RobotHealth(
+            index=self.index,
+            port=stats.port,
+            state=state,
+            rtt_last=stats.rtt_last,
+            rtt_median=stats.rtt_median,
+            timeouts=stats.timeouts,
+            retries=stats.retries,
+            reconnects=stats.reconnects,
+            last_contact=stats.last_contact,
+            commands_confirmed=self.commands_confirmed,
+            ticks_skipped=self.ticks_skipped,
+            watchdog_stops=self.watchdog_stops,
+            last_error=stats.last_error,
+        )
+
+
+class Fleet:
+    """Robots on their own ports, commanded together; a context manager that halts on exit.
+
+    Parameters
+    ----------
+    ports:
+        One device path or pyserial URL per robot, in fleet order.
+    config:
+        Fleet settings; :class:`FleetConfig` defaults when None.
+
+    Raises
+    ------
+    PortError
+        A port is missing or busy; the ports opened before it are closed again.
+
+    Examples
+    --------
+    The control loop::
+
+        with Fleet(paths) as fleet, StopOnExit(fleet):
+            for tick, _ in Ticker(fleet.config.period):
+                fleet.send(v, omega)
+    """
+
+    def __init__(self, ports: Sequence[str], config: FleetConfig | None = None) -> None:
+        self.config = config if config is not None else FleetConfig()
+        if len(set(ports)) != len(ports):
+            raise RobotConfigError(f"ports: a port is listed twice in {list(ports)}")
+        robots: list[Khepera] = []
+        try:
+            for port in ports:
+                robots.append(Khepera(port, self.config.robot))
+        except RobotError:
+            for robot in robots:
+                robot.close()
+            raise
+        self.robots: tuple[Khepera, ...] = tuple(robots)
+        self._threads = [_RobotThread(i, r, self.config) for i, r in enumerate(robots)]
+        self._tick = -1
+        self._sent_at = 0.0
+        self._history: deque[TickDelivery] = deque(maxlen=self.config.history)
+        self._halt_report: StopReport | None = None
+        self._halting = False
+        for thread in self._threads:
+            thread.start()
+
+    def __len__(self) -> int:
+        return len(self.robots)
+
+    @property
+    def ports(self) -> tuple[str, ...]:
+        """The ports in fleet order."""
+        return tuple(r.port for r in self.robots)
+
+    def send(self, v: ArrayLike, omega: ArrayLike) -> int:
+        """Command every robot with unicycle velocities, shape ``(n,)`` each (m/s, rad/s).
+
+        Returns
+        -------
+        int
+            The tick number of this command.
+        """
+        left, right = unicycle_to_wheels(
+            np.broadcast_to(np.asarray(v, dtype=np.float64), (len(self),)),
+            np.broadcast_to(np.asarray(omega, dtype=np.float64), (len(self),)),
+            self.config.robot.units,
+        )
+        return self.send_wheel_speeds(np.stack([left, right], axis=1))
+
+    def send_wheel_speeds(self, wheels: ArrayLike) -> int:
+        """Command every robot with wheel speeds, shape ``(n, 2)`` (left, right), pulses per 10 ms.
+
+        Returns at once; each robot's thread sends its command. The previous tick's
+        :class:`TickDelivery` is recorded first.
+        """
+        array = np.asarray(wheels)
+        if array.shape != (len(self), 2) or not np.issubdtype(array.dtype, np.integer):
+            raise RobotConfigError(
+                f"wheels: expected integers of shape ({len(self)}, 2), got {array.dtype} "
+                f"{array.shape}"
+            )
+        if self._halting:
+            raise RobotError("the fleet was halted; no more commands")
+        self._record_previous_tick()
+        self._tick += 1
+        self._sent_at = time.monotonic()
+        for thread, (left, right) in zip(self._threads, array.tolist(), strict=True):
+            thread.post(self._tick, left, right)
+        return self._tick
+
+    def deliveries(self) -> list[TickDelivery]:
+        """Recent ticks' delivery records, oldest first (the latest tick once the next is sent)."""
+        return list(self._history)
+
+    def health(self) -> tuple[RobotHealth, ...]:
+        """Every robot's link health, in fleet order."""
+        return tuple(t.health(self.config.lost_after) for t in self._threads)
+
+    def halt(self, timeout: float | None = None) -> StopReport:
+        """Stop every robot (``D,0,0`` confirmed) and refuse further commands.
+
+        Each robot's own thread sends the stop, after whatever exchange it is in, so the stop is
+        the last command the robot receives. Waits at most ``timeout`` seconds
+        (``config.stop_timeout`` when None); a second call returns the first call's report.
+        """
+        if self._halt_report is not None:
+            return self._halt_report
+        timeout = self.config.stop_timeout if timeout is None else float(timeout)
+        self._halting = True
+        self._record_previous_tick()
+        deadline = time.monotonic() + timeout
+        for thread in self._threads:
+            thread.request_halt(deadline)
+        errors = []
+        for thread in self._threads:
+            finished = thread.halted.wait(max(0.0, deadline - time.monotonic()) + 0.5)
+            errors.append(
+                thread.halt_error
+                if finished
+                else f"{thread.robot.port}: stop did not finish in {timeout:.1f} s"
+            )
+        self._halt_report = StopReport(
+            ports=self.ports, confirmed=tuple(not e for e in errors), errors=tuple(errors)
+        )
+        return self._halt_report
+
+    def close(self) -> StopReport:
+        """Halt (if not yet), end the robot threads and close every port."""
+        report = self.halt()
+        for thread in self._threads:
+            thread.close()
+        for thread in self._threads:
+            thread.join(self.config.stop_timeout)
+        for robot in self.robots:
+            robot.close()
+        return report
+
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def _record_previous_tick(self) -> None:
+        if self._tick < 0 or (self._history and self._history[-1].tick == self._tick):
+            return
+        confirmed = [t.confirmed for t in self._threads]
+        delivered = np.array([tick == self._tick for tick, _ in confirmed], dtype=bool)
+        at = np.array([at for _, at in confirmed], dtype=np.float64)
+        latency = np.where(delivered, at - self._sent_at, np.nan)
+        self._history.append(TickDelivery(self._tick, self._sent_at, delivered, latency))

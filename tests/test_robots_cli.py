@@ -1,0 +1,204 @@
+"""``flocklab robots ping | drive | stop | emulate`` against emulated robots on real ptys."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from flocklab.cli import main
+from robots.emulator import EmulatorFleet
+from robots.emulator_config import EmulatorConfig
+from robots.khepera import Khepera
+from robots.units import unicycle_to_wheels
+
+FLOCKLAB = Path(sys.executable).with_name("flocklab")
+
+
+@pytest.fixture
+def emulators() -> Iterator[EmulatorFleet]:
+    with EmulatorFleet(2, config=EmulatorConfig(seed=9)) as fleet:
+        yield fleet
+        assert all(e.error is None for e in fleet)
+
+
+def one_error_line(err: str, port: str) -> None:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("flocklab robots: error: ") and port in lines[0]
+
+
+def test_ping_prints_version_and_round_trip(
+    emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["robots", "ping", *emulators.paths, "--count", "3"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "rtt median ms" in out[0]
+    for path, line in zip(emulators.paths, out[1:], strict=True):
+        fields = line.split()
+        assert fields[:3] == [path, "5.02", "5.01"]
+        assert float(fields[3]) > 0
+    assert all(len([r for r in e.received if r.letter == "B"]) == 3 for e in emulators)
+
+
+def test_ping_a_missing_port_console_script(tmp_path: Path) -> None:
+    missing = str(tmp_path / "rfcomm7")
+    done = subprocess.run(
+        [str(FLOCKLAB), "robots", "ping", missing], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 1
+    one_error_line(done.stderr, missing)
+    assert "no such device" in done.stderr
+
+
+def test_ping_a_busy_port(emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]) -> None:
+    path = emulators.paths[0]
+    with Khepera(path):
+        assert main(["robots", "ping", path]) == 1
+    err = capsys.readouterr().err
+    one_error_line(err, path)
+    assert "busy" in err
+
+
+def test_ping_a_robot_that_does_not_answer(
+    emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
+) -> None:
+    emulators[1].faults.mute = True
+    assert main(["robots", "ping", *emulators.paths, "--timeout", "0.05"]) == 1
+    captured = capsys.readouterr()
+    assert emulators.paths[0] in captured.out  # the robot that answers is still reported
+    one_error_line(captured.err, emulators.paths[1])
+    assert "no reply" in captured.err
+
+
+def test_ping_something_that_is_not_a_khepera(capsys: pytest.CaptureFixture[str]) -> None:
+    # loop:// echoes every command back: an answer, but never a Khepera reply
+    assert main(["robots", "ping", "loop://", "--timeout", "0.02"]) == 1
+    err = capsys.readouterr().err
+    one_error_line(err, "loop://")
+    assert "not a Khepera" in err
+
+
+def test_drive_then_stop(emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]) -> None:
+    emu = emulators[0]
+    args = ["robots", "drive", emu.path, "--v", "0.1", "--omega", "0.4", "--seconds", "0.4",
+            "--baud", "115200"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "stop confirmed" in out
+    left, right = (int(w) for w in unicycle_to_wheels(0.1, 0.4))
+    wheels = [r.args for r in emu.received if r.letter == "D"]
+    assert wheels.count((left, right)) == 5  # 0.4 s at 80 ms
+    assert wheels[-1] == (0, 0)
+    assert any(r.letter == "G" for r in emu.received)  # odometry was reset before the drive
+    assert "travel left" in out
+
+
+def test_drive_a_robot_that_falls_silent_still_ends_stopped_or_says_so(
+    emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
+) -> None:
+    emulators[0].faults.mute = True
+    assert main(["robots", "drive", emulators.paths[0], "--timeout", "0.02"]) == 1
+    err = capsys.readouterr().err
+    one_error_line(err, emulators.paths[0])
+    assert "STOP NOT CONFIRMED" in err
+
+
+@pytest.mark.parametrize(
+    "sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 128 + signal.SIGTERM)]
+)
+def test_drive_interrupted_stops_the_robot(
+    emulators: EmulatorFleet, sig: signal.Signals, code: int
+) -> None:
+    emu = emulators[0]
+    proc = subprocess.Popen(
+        [str(FLOCKLAB), "robots", "drive", emu.path, "--v", "0.1", "--seconds", "60"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        moving = emu.wait_for(lambda r: r.letter == "D" and r.args == (12, 12), 30.0)
+        assert moving is not None, "the drive never started"
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == code, err
+    assert [r.args for r in emu.received if r.letter == "D"][-1] == (0, 0)
+    assert emu.world.targets(emu.index) == (0.0, 0.0)
+
+
+def test_stop(emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["robots", "stop", *emulators.paths]) == 0
+    out = capsys.readouterr().out
+    for emu in emulators:
+        assert f"{emu.path}: stopped (d confirmed)" in out
+        assert [r.args for r in emu.received if r.letter == "D"] == [(0, 0)]
+
+
+def test_stop_an_unreachable_robot_fails(
+    emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
+) -> None:
+    emulators[0].faults.mute = True
+    assert main(["robots", "stop", emulators.paths[0], "--timeout", "0.02",
+                 "--stop-timeout", "0.3"]) == 1
+    one_error_line(capsys.readouterr().err, emulators.paths[0])
+
+
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["drive", "X", "--seconds", "0"], "--seconds"),
+        (["drive", "X", "--seconds", "61"], "--seconds"),
+        (["drive", "X", "--v", "nan"], "--v"),
+        (["ping", "X", "--baud", "1234"], "--baud"),
+        (["ping", "X", "--timeout", "0"], "--timeout"),
+        (["ping", "X", "--retries", "-1"], "--retries"),
+        (["ping", "X", "--count", "0"], "--count"),
+        (["emulate", "--count", "0"], "--count"),
+    ],
+)
+def test_bad_options_exit_2_naming_the_option(
+    argv: list[str], option: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["robots", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and option in err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_emulate_prints_paths_and_runs_until_a_signal(sig: signal.Signals) -> None:
+    proc = subprocess.Popen(
+        [str(FLOCKLAB), "robots", "emulate", "--count", "3"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        paths = [proc.stdout.readline().strip() for _ in range(3)]
+        assert all(os.path.islink(p) for p in paths), paths
+        assert main(["robots", "ping", *paths]) == 0
+        assert main(["robots", "drive", paths[1], "--seconds", "0.16"]) == 0
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert not any(os.path.exists(p) for p in paths)  # the links were removed
+
+
+def test_emulate_bounded_run_with_wire_time() -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "flocklab", "robots", "emulate", "--count", "2",
+         "--wire-baud", "9600", "--seconds", "0.3"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert len(done.stdout.split()) == 2
