@@ -1,0 +1,201 @@
+"""Speed, memory and identity soak of the tracker on rendered 1024x768 frames.
+
+Run ``.venv/bin/python bench/vision.py`` (a few minutes). It prints, for 7 and 30 robots, the
+median milliseconds per frame of
+
+* ``copy``: copying the frame (the floor: no detector can be faster than touching it once);
+* ``naive``: the baseline, BGR->HSV then one ``inRange`` + ``connectedComponentsWithStats`` per
+  colour (what a colour-per-pass detector does);
+* ``detect full``: :func:`vision.detect.detect` on the whole frame (find + refine);
+* ``detect windows``: the same with target positions (the tracker's predicted discs);
+* ``tick full`` / ``tick windowed``: one two-camera :meth:`vision.tracker.Tracker.process` end
+  to end on moving robots, with whole-frame detection every tick, or windowed detection around
+  the predictions (a whole-frame pass every 10 ticks and whenever a robot is not found where it
+  was predicted);
+
+with the ratio to the naive baseline measured in the same run. OpenCV runs on one thread
+(``cv2.setNumThreads(1)``). Options:
+
+``--memory-ticks N``
+    Run N two-camera ticks (robots driving a circle, one period of frames rendered once and
+    replayed with advancing timestamps) under ``tracemalloc`` and print the peak traced memory
+    over the first 100 ticks and over all N (the issue asks N = 10 000: peak within 50 MB).
+``--soak N``
+    Render N ticks of moving robots and count identity swaps (a reported robot more than 1 cm
+    from its own true position), robots seen by a camera but not reported, and the pose errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import statistics
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable
+from pathlib import Path
+
+# This script is named like the package it measures: keep its own folder off the import path.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from vision.degrade import Degradations  # noqa: E402
+from vision.detect import ColourTable, detect  # noqa: E402
+from vision.frames import Frame  # noqa: E402
+from vision.markers import MarkerConfig, default_markers  # noqa: E402
+from vision.motion import circle_motion, random_motion  # noqa: E402
+from vision.render import Renderer  # noqa: E402
+from vision.rig import synthetic_rig  # noqa: E402
+from vision.tracker import Tracker, TrackerConfig  # noqa: E402
+
+CAMS = synthetic_rig()
+
+
+def median_ms(fn: Callable[[], object], repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) * 1e3
+
+
+def naive(image: np.ndarray, markers: MarkerConfig) -> int:
+    """The baseline: one inRange + connectedComponentsWithStats per colour."""
+    hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+    found = 0
+    for c in markers.colours.values():
+        lo_h = (c.hue_deg - c.hue_tol_deg) % 360 / 2
+        hi_h = (c.hue_deg + c.hue_tol_deg) % 360 / 2
+        s, v = int(c.sat_min * 255), int(c.val_min * 255)
+        if lo_h <= hi_h:
+            mask = cv2.inRange(hsv, (lo_h, s, v), (hi_h, 255, 255))
+        else:  # red wraps around 0
+            mask = cv2.inRange(hsv, (lo_h, s, v), (180, 255, 255)) | cv2.inRange(hsv, (0, s, v), (hi_h, 255, 255))
+        n, _, _, _ = cv2.connectedComponentsWithStats(mask, None, None, None, 8, cv2.CV_32S)
+        found += n - 1
+    return found
+
+
+def speed_table(repeat: int, ticks: int) -> None:
+    print(f"{'robots':>6} {'stage':<16} {'ms/frame':>9} {'x naive':>8}")
+    for n in (7, 30):
+        markers = default_markers(n)
+        renderer = Renderer(markers, rng=n)
+        table = ColourTable(markers.colours)
+        worlds = list(itertools.islice(random_motion(n, ids=markers.ids, speed=0.12, min_separation=0.08, rng=n), ticks))
+        rng = np.random.default_rng(n)
+        frames = [[Frame(renderer.render(c, w, Degradations.realistic(), rng).image, w.t, c.name, k) for c in CAMS]
+                  for k, w in enumerate(worlds)]
+        image = frames[0][0].image
+        tracker = Tracker(CAMS, markers)
+        full_cfg = tracker.find_config
+        win_cfg = tracker.window_config
+        truth = renderer.truth(CAMS[0], worlds[0])
+        vis = truth.visible
+        targets = np.concatenate([truth.body_px[vis], truth.heading_px[vis]])
+        targets = targets + rng.normal(0, 2.0, targets.shape)
+        small = np.repeat([False, True], int(vis.sum()))
+        base = median_ms(lambda: naive(image, markers), repeat)
+        rows = [
+            ("copy", median_ms(image.copy, repeat)),
+            ("naive", base),
+            ("detect full", median_ms(lambda: detect(image, table, full_cfg), repeat)),
+            ("detect windows", median_ms(lambda: detect(image, table, win_cfg, targets=targets, small=small), repeat)),
+        ]
+        for name, ms in rows:
+            print(f"{n:>6} {name:<16} {ms:9.3f} {ms / base:8.3f}")
+        for label, every in (("tick full", 1), ("tick windowed", 10)):
+            tracker = Tracker(CAMS, markers, TrackerConfig(full_frame_every=every))
+            tick_ms, full_passes = [], 0
+            for pair in frames:
+                t0 = time.perf_counter()
+                tracker.process(pair)
+                tick_ms.append((time.perf_counter() - t0) * 1e3)
+                full_passes += sum(c.full_frame for c in tracker.last)
+            tick = statistics.median(tick_ms[2:])
+            print(f"{n:>6} {label:<16} {tick:9.3f} {tick / base:8.3f}   "
+                  f"(2 cameras; whole-frame passes {full_passes} of {2 * len(frames)} frames)")
+
+
+def memory_run(n_ticks: int, n_robots: int) -> None:
+    markers = default_markers(n_robots)
+    renderer = Renderer(markers, rng=1)
+    loop = 100  # frames in one lap of the circle
+    radius = 0.3
+    speed = 2 * np.pi * radius / (loop * 0.1)
+    laps = list(itertools.islice(circle_motion(n_robots, ids=markers.ids, radius=radius, speed=speed), loop))
+    rng = np.random.default_rng(1)
+    images = [[renderer.render(c, w, Degradations.realistic(), rng).image for c in CAMS] for w in laps]
+    tracker = Tracker(CAMS, markers)
+    tracemalloc.start()
+    peak_100 = 0
+    lost = 0
+    t0 = time.perf_counter()
+    for k in range(n_ticks):
+        pair = [Frame(img, k * 0.1, c.name, k) for img, c in zip(images[k % loop], CAMS, strict=True)]
+        poses = tracker.process(pair)
+        lost += len(poses.lost)
+        if k == 99:
+            peak_100 = tracemalloc.get_traced_memory()[1]
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    print(f"memory: {n_robots} robots, {n_ticks} ticks in {time.perf_counter() - t0:.0f} s: "
+          f"peak over the first 100 ticks {peak_100 / 2**20:.2f} MB, over all {peak / 2**20:.2f} MB "
+          f"(growth {(peak - peak_100) / 2**20:.2f} MB); lost reports {lost}")
+
+
+def soak(n_ticks: int, n_robots: int) -> None:
+    markers = default_markers(n_robots)
+    renderer = Renderer(markers, rng=2)
+    worlds = random_motion(n_robots, ids=markers.ids, speed=0.15, min_separation=0.075, rng=2)
+    tracker = Tracker(CAMS, markers)
+    rng = np.random.default_rng(2)
+    swaps = unseen = 0
+    pos, head = [], []
+    t0 = time.perf_counter()
+    for k, w in enumerate(itertools.islice(worlds, n_ticks)):
+        rendered = [renderer.render(c, w, Degradations.realistic(), rng) for c in CAMS]
+        visible = rendered[0].truth.visible | rendered[1].truth.visible
+        poses = tracker.process([Frame(r.image, w.t, c.name, k) for r, c in zip(rendered, CAMS, strict=True)])
+        rows = np.searchsorted(w.ids, poses.ids)
+        seen = poses.age == 0
+        err = np.hypot(*(poses.xy - w.xy[rows]).T)[seen]
+        swaps += int(np.count_nonzero(err > 0.01))
+        unseen += int(np.count_nonzero(~np.isin(w.ids[visible], poses.ids[seen])))
+        pos.append(err)
+        head.append(np.abs((poses.theta - w.theta[rows] + np.pi) % (2 * np.pi) - np.pi)[seen])
+        if (k + 1) % 1000 == 0 and k + 1 < n_ticks:
+            print(f"soak: {k + 1} ticks, identity swaps {swaps}, unreported visible robots {unseen}", flush=True)
+    e, h = np.concatenate(pos), np.concatenate(head)
+    print(f"soak: {n_robots} robots, {n_ticks} ticks in {time.perf_counter() - t0:.0f} s: identity swaps {swaps}, "
+          f"unreported visible robots {unseen}; position RMS {np.sqrt(np.mean(e**2)) * 1e3:.3f} mm, "
+          f"p99 {np.percentile(e, 99) * 1e3:.3f} mm, max {e.max() * 1e3:.3f} mm; heading RMS "
+          f"{np.degrees(np.sqrt(np.mean(h**2))):.3f} deg")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--repeat", type=int, default=30, help="timing repetitions per stage (default: 30)")
+    parser.add_argument("--ticks", type=int, default=40, help="two-camera ticks timed per fleet (default: 40)")
+    parser.add_argument("--memory-ticks", type=int, default=0, metavar="N",
+                        help="also run N ticks under tracemalloc (the issue's figure: 10000)")
+    parser.add_argument("--soak", type=int, default=0, metavar="N", help="also render and track N ticks, counting swaps")
+    parser.add_argument("--robots", type=int, default=30, help="robots of the memory run and the soak (default: 30)")
+    parser.add_argument("--no-speed", action="store_true", help="skip the speed table (long runs only)")
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    if not args.no_speed:
+        speed_table(args.repeat, args.ticks)
+    if args.memory_ticks:
+        memory_run(args.memory_ticks, args.robots)
+    if args.soak:
+        soak(args.soak, args.robots)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,206 @@
+"""``flocklab render``: write a synthetic frame dataset (frames + truth) to test settings on.
+
+The dataset (layout in :mod:`vision.dataset`) holds what two (or more) calibrated cameras see of
+robots moving on the table, rendered with the marker configuration, with realistic camera
+degradations, plus the truth of every frame and the calibration files. ``flocklab track`` and any
+other tool can read it back (:class:`vision.sources.ReplaySource`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from calibration.camera import CameraModel
+from calibration.errors import CalibrationError
+from calibration.files import load_camera
+from flocklab.cli import CliError
+from flocklab.progress import Progress
+from vision.dataset import IMAGE_FORMATS, format_rig, frame_name, save_cameras, truth_line
+from vision.degrade import Degradations
+from vision.errors import MarkerConfigError, VisionError
+from vision.markers import MarkerConfig, default_markers, load_markers, markers_to_toml
+from vision.motion import circle_motion, random_motion, random_placement
+from vision.render import Renderer
+from vision.rig import synthetic_rig
+from vision.world import Distractor, WorldState
+
+DEGRADATIONS = {"none": Degradations.none, "realistic": Degradations.realistic, "harsh": Degradations.harsh}
+MOTIONS = ("random", "circle", "static")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``render`` sub-command."""
+    parser = subparsers.add_parser(
+        "render",
+        help="write a synthetic dataset of camera frames with ground truth",
+        description="Render what the calibrated overhead cameras see of robots wearing their markers, "
+        "and write the frames, the truth of every frame and the calibration files to a folder.",
+    )
+    parser.add_argument("-o", "--output", required=True, type=Path,
+                        help="dataset folder to create (must be empty or new)")
+    parser.add_argument("--robots", type=int, default=None,
+                        help="number of robots (default: 7, or every robot of --markers)")
+    parser.add_argument("--frames", type=int, default=100, help="frames per camera (default: 100)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of motion, floor texture and noise (default: 0)")
+    parser.add_argument("--markers", type=Path, default=None,
+                        help="marker configuration TOML (default: the built-in set for --robots robots)")
+    parser.add_argument("--calib", type=Path, nargs="+", default=None, metavar="CAM.yaml",
+                        help="calibration files of the cameras (default: the synthetic two-camera rig)")
+    parser.add_argument("--degrade", choices=sorted(DEGRADATIONS), default="realistic",
+                        help="camera degradations: none (exact render), realistic (noise, blur, gradient, "
+                        "vignetting, white-balance drift, JPEG q90) or harsh (more of each, motion blur, a Bayer "
+                        "sensor, JPEG q75); default: realistic")
+    parser.add_argument("--motion", choices=MOTIONS, default="random",
+                        help="how the robots move: random (smooth random paths), circle, static (default: random)")
+    parser.add_argument("--period", type=float, default=0.1, help="time between frames, seconds (default: 0.1)")
+    parser.add_argument("--speed", type=float, default=0.08, help="robot speed, m/s (default: 0.08)")
+    parser.add_argument("--table", type=float, nargs=2, default=(1.6, 1.0), metavar=("LENGTH", "WIDTH"),
+                        help="table size, metres, centred on the world origin (default: 1.6 1.0)")
+    parser.add_argument("--cups", type=int, default=0,
+                        help="number of distractor cups (red, a marker colour) standing on the table (default: 0)")
+    parser.add_argument("--format", choices=IMAGE_FORMATS, default="png", dest="image_format",
+                        help="image file format (default: png, lossless)")
+    parser.set_defaults(handler=run)
+
+
+def _markers(args: argparse.Namespace) -> MarkerConfig:
+    if args.markers is None:
+        n = 7 if args.robots is None else args.robots
+        if not 1 <= n <= 30:
+            raise CliError(f"--robots: the built-in markers have 1..30 identities, got {n}")
+        return default_markers(n)
+    try:
+        config = load_markers(args.markers)
+    except MarkerConfigError as exc:
+        raise CliError(f"--markers: {exc}") from None
+    if args.robots is not None:
+        if not 1 <= args.robots <= len(config.robots):
+            raise CliError(f"--robots: {args.markers} defines {len(config.robots)} robots, got {args.robots}")
+        config = dataclasses.replace(config, robots=config.robots[: args.robots])
+    return config
+
+
+def _cameras(args: argparse.Namespace) -> tuple[CameraModel, ...]:
+    if args.calib is None:
+        return synthetic_rig(table=tuple(args.table))
+    cams = []
+    for i, path in enumerate(args.calib):
+        try:
+            cam = load_camera(path)
+        except CalibrationError as exc:
+            raise CliError(f"--calib: {exc}") from None
+        if not cam.has_extrinsics:
+            raise CliError(f"--calib: {path} has no pose in the world frame (calibrate its extrinsics first)")
+        if not cam.name:
+            cam = dataclasses.replace(cam, name=f"cam{i}")
+        cams.append(cam)
+    names = [c.name for c in cams]
+    if len(set(names)) != len(names):
+        raise CliError(f"--calib: camera names repeat ({', '.join(names)}): each file needs its own camera_name")
+    return tuple(cams)
+
+
+def _cups(
+    n: int, args: argparse.Namespace, worlds: list[WorldState], rng: np.random.Generator
+) -> tuple[Distractor, ...]:
+    """``n`` red cups placed where no robot ever comes closer than 0.1 m."""
+    if n <= 0:
+        return ()
+    all_xy = np.concatenate([w.xy for w in worlds]) if worlds else np.empty((0, 2))
+    half = np.array(args.table) / 2 - 0.06
+    cups: list[Distractor] = []
+    for _ in range(2000):
+        if len(cups) == n:
+            break
+        p = rng.uniform(-half, half)
+        far_from_robots = all_xy.shape[0] == 0 or np.min(np.hypot(*(all_xy - p).T)) > 0.1
+        far_from_cups = all(math.hypot(p[0] - c.xy[0], p[1] - c.xy[1]) > 0.12 for c in cups)
+        if far_from_robots and far_from_cups:
+            cups.append(Distractor("cup", (float(p[0]), float(p[1])), 0.04, 0.10, (40, 40, 200)))
+    if len(cups) < n:
+        raise CliError(f"--cups: found room for only {len(cups)} cups away from the robots' paths")
+    return tuple(cups)
+
+
+def _worlds(args: argparse.Namespace, markers: MarkerConfig, rng: np.random.Generator) -> list[WorldState]:
+    ids = markers.ids
+    n = ids.shape[0]
+    try:
+        if args.motion == "random":
+            stream = random_motion(n, ids=ids, table=tuple(args.table), period=args.period, speed=args.speed, rng=rng)
+        elif args.motion == "circle":
+            radius = max(0.25, 0.12 * n / math.pi)
+            if radius > min(args.table) / 2 - 0.06:
+                raise CliError(
+                    f"--motion circle: {n} robots need a circle of {radius:.2f} m, more than the table holds"
+                )
+            stream = circle_motion(n, ids=ids, radius=radius, period=args.period, speed=args.speed)
+        else:
+            xy, theta = random_placement(n, table=tuple(args.table), rng=rng)
+            stream = (WorldState(t=k * args.period, ids=ids, xy=xy, theta=theta) for k in itertools.count())
+        return list(itertools.islice(stream, args.frames))
+    except VisionError as exc:
+        raise CliError(f"--robots: {exc}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Render the dataset; returns the exit code."""
+    if args.frames < 1:
+        raise CliError(f"--frames: must be at least 1, got {args.frames}")
+    if not (args.period > 0 and math.isfinite(args.period)):
+        raise CliError(f"--period: must be a positive number of seconds, got {args.period}")
+    if not args.speed >= 0:
+        raise CliError(f"--speed: must be >= 0 m/s, got {args.speed}")
+    if min(args.table) <= 0.2:
+        raise CliError(f"--table: both sides must exceed 0.2 m, got {args.table[0]} x {args.table[1]}")
+    if args.cups < 0:
+        raise CliError(f"--cups: must be >= 0, got {args.cups}")
+    out: Path = args.output
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise CliError(f"--output: {out} exists and is not an empty folder")
+    markers = _markers(args)
+    cameras = _cameras(args)
+    seeds = np.random.default_rng(args.seed).spawn(3)
+    worlds = _worlds(args, markers, seeds[0])
+    cups = _cups(args.cups, args, worlds, seeds[0])
+    if cups:
+        worlds = [WorldState(t=w.t, ids=w.ids, xy=w.xy, theta=w.theta, distractors=cups) for w in worlds]
+    degradations = DEGRADATIONS[args.degrade]()
+    renderer = Renderer(markers, table=tuple(args.table), rng=seeds[1])
+    noise = seeds[2].spawn(len(cameras))
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for cam in cameras:
+            (out / "frames" / cam.name).mkdir(parents=True)
+        save_cameras(out, cameras)
+        (out / "markers.toml").write_text(markers_to_toml(markers), encoding="utf-8")
+        info = {"seed": args.seed, "robots": len(markers.robots), "motion": args.motion, "degrade": args.degrade,
+                "speed_m_s": args.speed, "table_m": list(args.table), "cups": args.cups}
+        (out / "rig.yaml").write_text(
+            format_rig([c.name for c in cameras], args.frames, args.period, args.image_format, info), encoding="utf-8"
+        )
+        params = [cv2.IMWRITE_JPEG_QUALITY, 95] if args.image_format == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+        with (out / "truth.jsonl").open("w", encoding="utf-8") as truth_file, Progress(args.frames, "frames") as bar:
+            for k, world in enumerate(worlds):
+                truths = []
+                for cam, gen in zip(cameras, noise, strict=True):
+                    frame = renderer.render(cam, world, degradations, gen)
+                    path = out / "frames" / cam.name / frame_name(k, args.image_format)
+                    if not cv2.imwrite(str(path), frame.image, params):
+                        raise CliError(f"--output: cannot write {path}", 1)
+                    truths.append(frame.truth)
+                truth_file.write(truth_line(k, truths) + "\n")
+                bar.update_to(k + 1, args.frames)
+    except OSError as exc:
+        raise CliError(f"--output: cannot write to {out}: {exc.strerror or exc}", 1) from None
+    except VisionError as exc:
+        raise CliError(str(exc), 2) from None
+    print(f"wrote {args.frames} frames x {len(cameras)} cameras ({', '.join(c.name for c in cameras)}) to {out}")
+    return 0

@@ -1,0 +1,276 @@
+"""``flocklab track``: live poses from the overhead cameras (or files, or the synthetic rig).
+
+Sources (``--source``):
+
+* ``synthetic``: robots moving on the table rendered through the synthetic two-camera rig
+  (:mod:`vision.rig`, or the cameras of ``--calib``), so the tracker can be seen running without
+  cameras;
+* camera indices or device paths (``0 1``, ``/dev/video2 /dev/video4``): live V4L2 cameras, one per
+  calibration file, exposure and white balance locked where the camera allows;
+* files, one per calibration file: video files (any container OpenCV reads) or image folders
+  (timed by their ``timestamps.csv``, else ``--period``);
+* one dataset folder written by ``flocklab render`` (it holds its calibrations and markers).
+
+Output: one block of lines per tick on standard output (robot, x and y in metres, heading in
+degrees, age, quality), or one JSON object per tick with ``--json-lines`` (the fields of
+:meth:`vision.poses.PoseSet.to_dict`, SI units). ``--rerun out.rrd`` also saves the poses, the
+headings and each camera's detections to a rerun recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibration.camera import CameraModel
+from calibration.errors import CalibrationError
+from calibration.files import load_camera
+from flocklab.cli import CliError
+from flocklab.progress import Progress
+from vision.dataset import load_dataset
+from vision.degrade import Degradations
+from vision.errors import MarkerConfigError, SourceError, VisionError
+from vision.markers import MarkerConfig, default_markers, load_markers
+from vision.motion import random_motion
+from vision.poses import PoseSet
+from vision.render import Renderer
+from vision.rig import synthetic_rig
+from vision.sources import (
+    ImageFolderSource,
+    OpenCVDeviceSource,
+    ReplaySource,
+    VideoFileSource,
+    synthetic_sources,
+)
+from vision.tracker import Tracker
+
+DEGRADATIONS = {"none": Degradations.none, "realistic": Degradations.realistic}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``track`` sub-command."""
+    parser = subparsers.add_parser(
+        "track",
+        help="track the robots' markers and print their poses",
+        description="Detect the robots' colour markers in the cameras' frames, fuse the cameras and "
+        "print every robot's pose (world frame, metres and degrees) at each vision tick.",
+    )
+    parser.add_argument("--calib", type=Path, nargs="+", metavar="CAM.yaml",
+                        help="calibration file of each camera, in the order of --source "
+                        "(optional with --source synthetic or a dataset folder)")
+    parser.add_argument("--markers", type=Path, metavar="MARKERS.toml",
+                        help="marker configuration (default: the dataset's, or the built-in set for "
+                        "--robots with --source synthetic)")
+    parser.add_argument("--source", nargs="+", required=True, metavar="SOURCE",
+                        help="'synthetic', camera indices or device paths, one video file or image "
+                        "folder per camera, or one dataset folder from 'flocklab render'")
+    parser.add_argument("--json-lines", action="store_true",
+                        help="print one JSON object per tick (SI units) instead of text")
+    parser.add_argument("--rerun", type=Path, metavar="OUT.rrd",
+                        help="also save poses and detections to this rerun recording")
+    parser.add_argument("--ticks", type=int, metavar="N",
+                        help="stop after N ticks (default: 100 with --source synthetic, else until "
+                        "the sources end)")
+    parser.add_argument("--robots", type=int, default=7,
+                        help="robots of the synthetic run (default: 7; 1..30 with the built-in markers)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic run (default: 0)")
+    parser.add_argument("--degrade", choices=sorted(DEGRADATIONS), default="realistic",
+                        help="camera degradations of the synthetic run (default: realistic)")
+    parser.add_argument("--speed", type=float, default=0.1,
+                        help="mean robot speed of the synthetic run, m/s (default: 0.1)")
+    parser.add_argument("--period", type=float, default=0.1,
+                        help="time between frames of image folders without timestamps.csv, and "
+                        "of the synthetic run, seconds (default: 0.1)")
+    parser.set_defaults(handler=run)
+
+
+# ---------------------------------------------------------------------- inputs
+
+
+def _markers(args: argparse.Namespace, fallback: Path | None) -> MarkerConfig:
+    path = args.markers if args.markers is not None else fallback
+    if path is None:
+        if args.source != ["synthetic"]:
+            raise CliError("--markers: required for cameras and files (a marker configuration TOML)")
+        if not 1 <= args.robots <= 30:
+            raise CliError(f"--robots: the built-in markers have 1..30 identities, got {args.robots}")
+        return default_markers(args.robots)
+    try:
+        return load_markers(path)
+    except MarkerConfigError as exc:
+        raise CliError(f"--markers: {exc}") from None
+
+
+def _cameras(paths: Sequence[Path]) -> list[CameraModel]:
+    cams = []
+    for i, path in enumerate(paths):
+        try:
+            cam = load_camera(path)
+        except CalibrationError as exc:
+            raise CliError(f"--calib: {exc}") from None
+        if not cam.has_extrinsics:
+            raise CliError(f"--calib: {path} has no pose in the world frame (calibrate its extrinsics first)")
+        if not cam.name:
+            cam = CameraModel(cam.K, cam.dist, cam.image_size, cam.rvec, cam.tvec, name=f"cam{i}")
+        cams.append(cam)
+    names = [c.name for c in cams]
+    if len(set(names)) != len(names):
+        raise CliError(f"--calib: camera names repeat ({', '.join(names)}): each file needs its own camera_name")
+    return cams
+
+
+def _open(args: argparse.Namespace) -> tuple[list[CameraModel], MarkerConfig, list[Any], int | None]:
+    """Cameras, markers, one frame source per camera and the tick limit for the options."""
+    src = args.source
+    if src == ["synthetic"]:
+        cams = _cameras(args.calib) if args.calib else list(synthetic_rig())
+        markers = _markers(args, None)
+        if not (math.isfinite(args.speed) and args.speed > 0):
+            raise CliError(f"--speed: must be a positive speed in m/s, got {args.speed}")
+        renderer = Renderer(markers, rng=args.seed)
+        worlds = random_motion(
+            len(markers.robots), ids=markers.ids, speed=args.speed, period=args.period, rng=args.seed
+        )
+        sources = list(synthetic_sources(renderer, cams, worlds, DEGRADATIONS[args.degrade](), rng=args.seed))
+        return cams, markers, sources, 100 if args.ticks is None else args.ticks
+    if len(src) == 1 and (Path(src[0]) / "rig.yaml").is_file():
+        try:
+            dataset = load_dataset(src[0])
+            sources = [ReplaySource(src[0], name) for name in dataset.cameras]
+            cams = _cameras(args.calib) if args.calib else [s.calibration() for s in sources]
+        except SourceError as exc:
+            raise CliError(f"--source: {exc}") from None
+        if len(cams) != len(sources):
+            raise CliError(f"--calib: {len(cams)} files for the dataset's {len(sources)} cameras")
+        return cams, _markers(args, dataset.markers_path), sources, args.ticks
+    if not args.calib:
+        raise CliError("--calib: give one calibration file per camera of --source")
+    cams = _cameras(args.calib)
+    if len(src) != len(cams):
+        raise CliError(f"--source: {len(src)} sources for {len(cams)} calibration files (--calib)")
+    markers = _markers(args, None)
+    sources = []
+    try:
+        for cam, item in zip(cams, src, strict=True):
+            path = Path(item)
+            if item.isdigit():
+                sources.append(OpenCVDeviceSource(int(item), width=cam.image_size[0], height=cam.image_size[1], camera=cam.name))
+            elif path.is_dir() or any(ch in item for ch in "*?["):
+                sources.append(ImageFolderSource(item, camera=cam.name, period=args.period))
+            elif item.startswith("/dev/"):
+                sources.append(OpenCVDeviceSource(item, width=cam.image_size[0], height=cam.image_size[1], camera=cam.name))
+            else:
+                sources.append(VideoFileSource(path, camera=cam.name))
+    except SourceError as exc:
+        for s in sources:
+            s.close()
+        device = any(item.isdigit() or item.startswith("/dev/") for item in src)
+        raise CliError(f"--source: {exc}", 1 if device else 2) from None
+    return cams, markers, sources, args.ticks
+
+
+# ---------------------------------------------------------------------- outputs
+
+
+def _text(poses: PoseSet, names: Sequence[str]) -> str:
+    h = poses.health
+    dis = "-" if math.isnan(h.disagreement_m) else f"{h.disagreement_m * 1e3:.2f} mm"
+    head = (
+        f"t={poses.t:9.3f} s  robots {len(poses)}  lost {list(poses.lost) or '-'}  "
+        f"uncovered {list(h.uncovered) or '-'}  cameras disagree {dis}"
+    )
+    rows = [
+        f"  {int(i):3d}  x={x:+.4f} m  y={y:+.4f} m  theta={math.degrees(th):+7.2f} deg  "
+        f"age={a:.2f} s  quality={q:.2f}  seen by {'+'.join(n for b, n in enumerate(names) if c >> b & 1) or '-'}"
+        for i, (x, y), th, a, q, c in zip(poses.ids, poses.xy, poses.theta, poses.age, poses.quality, poses.cameras, strict=True)
+    ]
+    return "\n".join([head, *rows])
+
+
+class _RerunLog:
+    """Poses, headings and detections of every tick in a rerun recording saved to a file."""
+
+    def __init__(self, path: Path, heading_m: float) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.heading_m = heading_m
+        self.rec = rr.RecordingStream("flocklab_track")
+        self.rec.save(path)
+
+    def log(self, tick: int, poses: PoseSet, tracker: Tracker) -> None:
+        rr, rec = self.rr, self.rec
+        rec.set_time("tick", sequence=tick)
+        rec.set_time("time", duration=poses.t)
+        labels = [str(int(i)) for i in poses.ids]
+        rec.log("world/robots", rr.Points2D(poses.xy, labels=labels, class_ids=poses.ids, radii=0.035))
+        vec = self.heading_m * np.column_stack([np.cos(poses.theta), np.sin(poses.theta)])
+        rec.log("world/headings", rr.Arrows2D(vectors=vec, origins=poses.xy, class_ids=poses.ids))
+        dis = poses.health.disagreement_m
+        if not math.isnan(dis):
+            rec.log("health/disagreement_m", rr.Scalars(dis))
+        for cam in tracker.last:
+            if cam.blobs is None or cam.markers is None:
+                continue
+            rec.log(f"{cam.camera}/blobs", rr.Points2D(cam.blobs.uv, class_ids=cam.blobs.colour, radii=2.0))
+            rec.log(
+                f"{cam.camera}/markers",
+                rr.Arrows2D(vectors=cam.markers.head_uv - cam.markers.body_uv, origins=cam.markers.body_uv,
+                            labels=[str(int(i)) for i in cam.markers.ids]),
+            )
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Track until the sources end or ``--ticks`` ticks; returns the exit code."""
+    if args.ticks is not None and args.ticks < 1:
+        raise CliError(f"--ticks: must be at least 1, got {args.ticks}")
+    if not (math.isfinite(args.period) and args.period > 0):
+        raise CliError(f"--period: must be a positive time in seconds, got {args.period}")
+    cams, markers, sources, limit = _open(args)
+    log = None
+    try:
+        try:
+            tracker = Tracker(cams, markers)
+        except VisionError as exc:
+            raise CliError(f"--markers/--calib: {exc}") from None
+        if args.rerun is not None:
+            log = _RerunLog(args.rerun, markers.heading_offset_m)
+        # Live cameras deliver at their own rate: take one tick per vision period.
+        live = any(isinstance(s, OpenCVDeviceSource) for s in sources)
+        stream = tracker.track(sources, pace=live)
+        if limit is not None:
+            stream = itertools.islice(stream, limit)
+        with Progress(limit or 0, "ticks") as bar:
+            for tick, poses in enumerate(stream):
+                if args.json_lines:
+                    print(json.dumps(poses.to_dict(), allow_nan=False), flush=True)
+                else:
+                    print(_text(poses, tracker.names), flush=True)
+                if log is not None:
+                    log.log(tick, poses, tracker)
+                bar.update()
+    except SourceError as exc:
+        raise CliError(f"--source: {exc}", 1) from None
+    except BrokenPipeError:
+        # The reader went away (``flocklab track ... | head``): stop quietly.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    finally:
+        for s in sources:
+            s.close()
+        if log is not None:
+            log.close()
+    return 0

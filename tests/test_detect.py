@@ -1,0 +1,157 @@
+"""Colour-blob detection on real image arrays: sub-pixel centroids, colour classes, rejections.
+
+Discs are drawn with OpenCV's anti-aliased ``cv2.circle`` at sub-pixel centres (8 fractional
+bits); the renderer-based accuracy figures are in ``test_tracker_accuracy.py``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial import cKDTree
+
+from vision.detect import Blobs, ColourTable, DetectConfig, detect, find_candidates
+from vision.errors import VisionError
+from vision.markers import default_markers
+
+MARKERS = default_markers(7)
+TABLE = ColourTable(MARKERS.colours)
+SHIFT = 8
+CFG = DetectConfig(patch_px=36)
+
+
+def floor(rng: np.random.Generator, noise: float = 2.0) -> np.ndarray:
+    img = np.full((768, 1024, 3), (118, 122, 126), np.float64)
+    img += rng.normal(0, noise, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def disc(img: np.ndarray, uv: tuple[float, float], radius: float, bgr) -> None:
+    s = 1 << SHIFT
+    centre = (int(round(uv[0] * s)), int(round(uv[1] * s)))
+    cv2.circle(img, centre, int(round(radius * s)), tuple(int(c) for c in bgr), -1, cv2.LINE_AA, SHIFT)
+
+
+def match(found: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Distance from each true centre to the nearest detection (KD-tree; no order assumed)."""
+    d, _ = cKDTree(found).query(truth)
+    return d
+
+
+def test_every_colour_is_found_and_classified_with_subpixel_centroids() -> None:
+    rng = np.random.default_rng(1)
+    img = floor(rng)
+    names = MARKERS.colour_names
+    truth = []
+    for i, name in enumerate(names):
+        for j in range(3):
+            uv = (80.0 + 150 * i + rng.uniform(0, 1), 100.0 + 200 * j + rng.uniform(0, 1))
+            disc(img, uv, 10.5 if j else 5.0, MARKERS.paint[name])
+            truth.append((uv, i))
+    blobs = detect(img, TABLE, CFG)
+    assert len(blobs) == len(truth)
+    uv_true = np.array([t[0] for t in truth])
+    d, idx = cKDTree(blobs.uv).query(uv_true)
+    assert d.max() < 0.1
+    np.testing.assert_array_equal(blobs.colour[idx], [t[1] for t in truth])
+    assert blobs.colour_names == names
+    assert np.all(blobs.roundness > 0.9) and np.all(np.abs(blobs.fill - 1) < 0.2)
+
+
+def test_nothing_found_keeps_the_shapes() -> None:
+    blobs = detect(floor(np.random.default_rng(2)), TABLE, CFG)
+    assert len(blobs) == 0
+    assert blobs.uv.shape == (0, 2) and blobs.colour.dtype == np.int64 and blobs.area.shape == (0,)
+    assert detect(floor(np.random.default_rng(2)), TABLE, CFG, targets=np.empty((0, 2))).uv.shape == (0, 2)
+
+
+def test_a_hue_between_classes_is_unclassified() -> None:
+    img = floor(np.random.default_rng(3))
+    disc(img, (300.3, 300.6), 10.5, (30, 140, 230))  # orange: hue 30 deg, between red and yellow
+    blobs = detect(img, TABLE, CFG)
+    assert len(blobs) == 1 and blobs.colour[0] == -1
+    assert 20 < blobs.hue_deg[0] < 40
+
+
+def test_blobs_cut_by_the_border_or_too_large_are_dropped() -> None:
+    img = floor(np.random.default_rng(4))
+    disc(img, (3.0, 300.0), 10.5, MARKERS.paint["red"])  # cut by the image border
+    disc(img, (500.0, 400.0), 60.0, MARKERS.paint["red"])  # a red sheet, not a marker disc
+    disc(img, (800.2, 200.7), 10.5, MARKERS.paint["blue"])
+    blobs = detect(img, TABLE, CFG)
+    assert len(blobs) == 1
+    assert match(blobs.uv, np.array([[800.2, 200.7]]))[0] < 0.1
+
+
+def test_a_ring_has_a_low_fill() -> None:
+    img = floor(np.random.default_rng(5))
+    s = 1 << SHIFT
+    cv2.circle(img, (400 * s, 300 * s), 11 * s, MARKERS.paint["red"], 3, cv2.LINE_AA, SHIFT)
+    disc(img, (600.0, 300.0), 11.0, MARKERS.paint["red"])
+    blobs = detect(img, TABLE, CFG)
+    ring = int(np.argmin(np.abs(blobs.uv[:, 0] - 400)))
+    solid = 1 - ring
+    assert blobs.fill[ring] < 0.75 < blobs.fill[solid]
+
+
+def test_targets_give_the_same_blobs_as_the_whole_frame() -> None:
+    rng = np.random.default_rng(6)
+    img = floor(rng)
+    uv = rng.uniform(60, 700, (12, 2))
+    uv[:, 0] += rng.uniform(0, 250, 12)
+    for k, p in enumerate(uv):
+        disc(img, tuple(p), 10.0, MARKERS.paint[MARKERS.colour_names[k % 6]])
+    full = detect(img, TABLE, CFG)
+    near = detect(img, TABLE, DetectConfig(patch_px=48), targets=uv + rng.normal(0, 3, uv.shape))
+    assert len(full) == len(near) == 12
+    i = cKDTree(near.uv).query(full.uv)[1]
+    np.testing.assert_allclose(near.uv[i], full.uv, atol=1e-9)
+    np.testing.assert_array_equal(near.colour[i], full.colour)
+
+
+def test_find_pass_positions_are_near_the_blobs() -> None:
+    img = floor(np.random.default_rng(7))
+    disc(img, (321.4, 222.8), 10.5, MARKERS.paint["green"])
+    cand, sides = find_candidates(img, TABLE, CFG)
+    assert cand.shape == (1, 2) and sides.shape == (1,)
+    assert 20 <= sides[0] <= 24
+    assert np.hypot(*(cand[0] - (321.4, 222.8))) < 1.0
+
+
+def test_bad_images_and_configs_are_errors() -> None:
+    with pytest.raises(VisionError, match="uint8"):
+        detect(np.zeros((10, 10), np.uint8), TABLE)
+    with pytest.raises(VisionError, match="downscale"):
+        DetectConfig(downscale=0)
+    with pytest.raises(VisionError, match="patch_px"):
+        DetectConfig(patch_px=3)
+    with pytest.raises(VisionError, match="no colour"):
+        ColourTable({})
+
+
+def test_take_selects_rows() -> None:
+    img = floor(np.random.default_rng(8))
+    disc(img, (100.0, 100.0), 10.5, MARKERS.paint["red"])
+    disc(img, (300.0, 100.0), 10.5, MARKERS.paint["blue"])
+    blobs = detect(img, TABLE, CFG)
+    one = blobs.take(blobs.colour == MARKERS.colour_names.index("blue"))
+    assert isinstance(one, Blobs) and len(one) == 1 and one.colour_names == blobs.colour_names
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.floats(40, 980, allow_subnormal=False),
+    st.floats(40, 720, allow_subnormal=False),
+    st.floats(4.5, 13.0),
+    st.integers(0, 5),
+)
+def test_centroid_is_subpixel_anywhere(u: float, v: float, radius: float, colour: int) -> None:
+    img = floor(np.random.default_rng(9), noise=2.0)
+    disc(img, (u, v), radius, MARKERS.paint[MARKERS.colour_names[colour]])
+    blobs = detect(img, TABLE, CFG)
+    assert len(blobs) == 1
+    assert np.hypot(blobs.uv[0, 0] - u, blobs.uv[0, 1] - v) < 0.1
+    assert blobs.colour[0] == colour

@@ -1,0 +1,451 @@
+"""Colour-blob detection: every marker disc of a frame in one pass, with sub-pixel centroids.
+
+Pixel convention (as everywhere in :mod:`vision` and :mod:`calibration`): OpenCV's, ``(u, v)``
+with u to the right and v down, the centre of the top-left pixel at (0, 0). Images are BGR uint8;
+hue is OpenCV's 8-bit hue (0..180, two degrees per unit) internally and degrees (0..360) in the
+results.
+
+The cost does not grow with the number of colours: there is one "any marker colour" mask, not one
+pass per colour.
+
+1. **Find** (skipped when the caller gives target positions, e.g. the tracker's predictions): the
+   frame downscaled ``downscale`` times (area averaging), converted to HSV once, one ``inRange``
+   for "saturated and bright enough to be any marker colour" (the lowest thresholds of the colour
+   classes), one ``findContours``; bounding boxes of all contours at once (``reduceat``). Blobs
+   touching the image border are dropped (a disc cut by the border has a biased centroid).
+2. **Refine**: a square patch of the full-resolution frame around each candidate
+   (``small_patch_px`` for small blobs, else ``patch_px``) is gathered into one wide mosaic (a
+   strided view, one copy), converted to HSV once and labelled once (``connectedComponents``).
+   In each patch the component under the target (else the one nearest it) is kept, unless it
+   touches the patch's border (a cut-off disc, or a blob too large for a marker). Its centroid
+   is intensity-weighted within its mask dilated by one pixel: the weight of a pixel is its
+   chroma (max - min of BGR, which a matte disc on a grey floor mixes linearly with its coverage
+   of the pixel) minus the floor's chroma, so anti-aliased edge pixels count by their coverage.
+   Keeping the weights inside the blob matters: weighting over a large noisy window is several
+   times worse (see ``shared/design/VISION.md``). All moments are sums over the mosaic's
+   patches at once (numpy reductions), no per-blob Python loop.
+3. **Classify** each blob by the mean hue (on the circle), saturation and value of its pixels in
+   a 5x5 window at its centroid, against the colour classes (nearest hue centre within its
+   tolerance).
+
+Shape figures for the identification stage: ``roundness`` (square root of the ratio of the
+blob's second-moment eigenvalues: 1 for a disc seen head-on) and ``fill`` (area over the area of
+the ellipse with the same second moments: 1 for a filled disc, less for a ring or a ragged blob).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from calibration.colours import ColourClass
+from vision.errors import VisionError
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    """Detection settings (pixels of the full-resolution frame unless stated).
+
+    Attributes
+    ----------
+    sat_min, val_min:
+        HSV saturation and value (0..1) a pixel needs to count as "some marker colour"; None
+        (the default) takes the lowest thresholds of the colour classes.
+    floor_chroma:
+        Chroma (0..1 of 255) of the floor, subtracted from the weights of the centroid.
+    downscale:
+        Downscaling factor of the find pass (1 = full resolution).
+    patch_px:
+        Side of the refine patch: must hold the largest disc plus the targets' uncertainty.
+    small_patch_px:
+        Side of the refine patch of small targets (heading discs), or None to use ``patch_px``
+        for every target: smaller patches mean fewer pixels to examine.
+    min_area_px, max_area_px:
+        Range of blob areas kept (full-resolution pixels).
+    """
+
+    sat_min: float | None = None
+    val_min: float | None = None
+    floor_chroma: float = 0.08
+    downscale: int = 2
+    patch_px: int = 32
+    small_patch_px: int | None = None
+    min_area_px: float = 12.0
+    max_area_px: float = 4000.0
+
+    def __post_init__(self) -> None:
+        for name in ("sat_min", "val_min", "floor_chroma"):
+            value = getattr(self, name)
+            if value is None and name != "floor_chroma":
+                continue
+            if not 0 <= value < 1:
+                raise VisionError(f"detect config: {name} must lie in [0, 1), got {value!r}")
+        if not isinstance(self.downscale, int) or self.downscale < 1:
+            raise VisionError(f"detect config: downscale must be an integer >= 1, got {self.downscale!r}")
+        for name in ("patch_px", "small_patch_px"):
+            value = getattr(self, name)
+            if value is None and name == "small_patch_px":
+                continue
+            if not isinstance(value, int) or value < 8:
+                raise VisionError(f"detect config: {name} must be an integer >= 8, got {value!r}")
+        if self.small_patch_px is not None and self.small_patch_px > self.patch_px:
+            raise VisionError("detect config: small_patch_px must not exceed patch_px")
+        if not 0 < self.min_area_px < self.max_area_px:
+            raise VisionError("detect config: need 0 < min_area_px < max_area_px")
+
+
+@dataclass(frozen=True)
+class Blobs:
+    """Colour blobs of one frame (all arrays have one row per blob).
+
+    Attributes
+    ----------
+    uv:
+        ``(N, 2)`` sub-pixel centroids (pixels, OpenCV's convention).
+    area:
+        ``(N,)`` pixel counts of the blobs' masks.
+    colour:
+        ``(N,) int64`` index into ``colour_names`` of each blob's colour class, -1 for none.
+    hue_deg:
+        ``(N,)`` chroma-weighted circular mean hue (degrees, 0..360).
+    sat, val:
+        ``(N,)`` chroma-weighted mean saturation and value (0..1).
+    roundness, fill:
+        ``(N,)`` shape figures (see the module docstring).
+    colour_names:
+        Names of the colour classes, in the order ``colour`` indexes.
+    """
+
+    uv: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    area: np.ndarray = field(default_factory=lambda: np.empty(0))
+    colour: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    hue_deg: np.ndarray = field(default_factory=lambda: np.empty(0))
+    sat: np.ndarray = field(default_factory=lambda: np.empty(0))
+    val: np.ndarray = field(default_factory=lambda: np.empty(0))
+    roundness: np.ndarray = field(default_factory=lambda: np.empty(0))
+    fill: np.ndarray = field(default_factory=lambda: np.empty(0))
+    colour_names: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return int(self.uv.shape[0])
+
+    def take(self, rows: np.ndarray) -> Blobs:
+        """The blobs at ``rows`` (an index or boolean array)."""
+        return Blobs(
+            self.uv[rows],
+            self.area[rows],
+            self.colour[rows],
+            self.hue_deg[rows],
+            self.sat[rows],
+            self.val[rows],
+            self.roundness[rows],
+            self.fill[rows],
+            self.colour_names,
+        )
+
+
+_KERNEL_3X3 = np.ones((3, 3), np.uint8)
+# Offsets (row, column) of a 5x5 window.
+_OFF5 = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij"), axis=-1).reshape(-1, 2)
+
+
+def _clamp(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``a`` limited to ``[lo, hi]`` (``np.clip`` costs more on small arrays)."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
+def _any_colour_low(config: DetectConfig, table: ColourTable) -> tuple[int, int, int]:
+    """Lower HSV bound of the "any marker colour" mask (8-bit HSV)."""
+    sat = float(table.sat_min.min()) if config.sat_min is None else config.sat_min
+    val = float(table.val_min.min()) if config.val_min is None else config.val_min
+    return (0, int(np.ceil(sat * 255)), int(np.ceil(val * 255)))
+
+
+class ColourTable:
+    """Colour classes as arrays, for classifying many blobs at once.
+
+    Parameters
+    ----------
+    colours:
+        Colour classes by name (:class:`calibration.colours.ColourClass`).
+    """
+
+    def __init__(self, colours: Mapping[str, ColourClass]) -> None:
+        if not colours:
+            raise VisionError("detect: no colour classes given")
+        self.names = tuple(colours)
+        cls = list(colours.values())
+        self.hue = np.array([c.hue_deg for c in cls], dtype=np.float64) % 360.0
+        self.tol = np.array([c.hue_tol_deg for c in cls], dtype=np.float64)
+        self.sat_min = np.array([c.sat_min for c in cls], dtype=np.float64)
+        self.val_min = np.array([c.val_min for c in cls], dtype=np.float64)
+        self.sat_max = np.array([c.sat_max for c in cls], dtype=np.float64)
+        self.val_max = np.array([c.val_max for c in cls], dtype=np.float64)
+
+    def classify(self, hue_deg: np.ndarray, sat: np.ndarray, val: np.ndarray) -> np.ndarray:
+        """``(N,) int64`` class index of each (hue degrees, saturation 0..1, value 0..1); -1 for none.
+
+        The nearest hue centre among the classes whose tolerance, saturation and value ranges
+        accept the blob.
+        """
+        hue_deg = np.asarray(hue_deg, dtype=np.float64).reshape(-1)
+        if hue_deg.size == 0:
+            return np.empty(0, dtype=np.int64)
+        d = np.abs((hue_deg[:, None] - self.hue[None, :] + 180.0) % 360.0 - 180.0)
+        ok = (
+            (d <= self.tol[None, :])
+            & (sat[:, None] >= self.sat_min[None, :])
+            & (sat[:, None] <= self.sat_max[None, :])
+            & (val[:, None] >= self.val_min[None, :])
+            & (val[:, None] <= self.val_max[None, :])
+        )
+        d = np.where(ok, d, np.inf)
+        best = np.argmin(d, axis=1)
+        return np.where(ok.any(axis=1), best, -1).astype(np.int64)
+
+
+def find_candidates(
+    image: np.ndarray, table: ColourTable, config: DetectConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Positions of the "any marker colour" blobs of a frame (the find pass).
+
+    Parameters
+    ----------
+    image:
+        ``(H, W, 3)`` BGR uint8 frame.
+    table:
+        The colour classes (their lowest saturation and value make the "any colour" mask).
+    config:
+        Detection settings.
+
+    Returns
+    -------
+    centres:
+        ``(K, 2)`` centres of the blobs' bounding boxes (full-resolution pixels), for the blobs
+        whose box is neither too small nor too large for a marker disc and does not touch the
+        image border.
+    sides:
+        ``(K,)`` the longer side of each box (full-resolution pixels).
+    """
+    s = config.downscale
+    h, w = image.shape[:2]
+    small = image if s == 1 else cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
+    hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+    mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return np.empty((0, 2)), np.empty(0)
+    lengths = np.fromiter((len(c) for c in contours), dtype=np.int64, count=len(contours))
+    points = np.concatenate(contours).reshape(-1, 2)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    lo = np.minimum.reduceat(points, starts, axis=0)
+    hi = np.maximum.reduceat(points, starts, axis=0)
+    size = (hi - lo + 1) * s
+    sh, sw = mask.shape
+    inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
+    box_area = size[:, 0] * size[:, 1]
+    max_side = config.patch_px - 2
+    keep = (
+        inside
+        & (box_area >= config.min_area_px)
+        & (size.max(axis=1) <= max_side)
+    )
+    centre = (lo[keep] + hi[keep]) / 2.0
+    # Centre of a downscaled pixel i covers full-resolution pixels s*i .. s*i + s - 1.
+    return centre * s + (s - 1) / 2.0, size[keep].max(axis=1).astype(np.float64)
+
+
+_ARRAY_FIELDS = ("uv", "area", "colour", "hue_deg", "sat", "val", "roundness", "fill")
+
+
+def refine(
+    image: np.ndarray,
+    targets: np.ndarray,
+    table: ColourTable,
+    config: DetectConfig,
+    *,
+    small: np.ndarray | None = None,
+) -> Blobs:
+    """Sub-pixel blobs at target positions (the refine and classify passes).
+
+    Parameters
+    ----------
+    image:
+        ``(H, W, 3)`` BGR uint8 frame.
+    targets:
+        ``(K, 2)`` pixel positions to look at (candidates of :func:`find_candidates`, or
+        predicted disc positions).
+    table:
+        The colour classes.
+    config:
+        Detection settings.
+    small:
+        ``(K,) bool``: targets of small blobs (heading discs), examined in patches of
+        ``config.small_patch_px`` when it is set.
+
+    Returns
+    -------
+    The :class:`Blobs` found, at most one per target, duplicates (one blob found from two
+    targets) removed.
+    """
+    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    if small is None or config.small_patch_px is None:
+        return _refine_patches(image, targets, table, config, config.patch_px)
+    small = np.asarray(small, dtype=bool).reshape(-1)
+    big = _refine_patches(image, targets[~small], table, config, config.patch_px)
+    little = _refine_patches(image, targets[small], table, config, config.small_patch_px)
+    if len(big) == 0 or len(little) == 0:
+        return big if len(little) == 0 else little
+    d = np.hypot(little.uv[:, None, 0] - big.uv[None, :, 0], little.uv[:, None, 1] - big.uv[None, :, 1])
+    new = ~(d < 1.0).any(axis=1)
+    keep = little.take(new)
+    return Blobs(*(np.concatenate([getattr(big, f), getattr(keep, f)]) for f in _ARRAY_FIELDS), table.names)
+
+
+def _refine_patches(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig, p: int) -> Blobs:
+    """:func:`refine` with one patch size ``p`` (pixels) for every target."""
+    targets = targets[np.all(np.isfinite(targets), axis=1)]
+    h, w = image.shape[:2]
+    if targets.shape[0] == 0 or h < p or w < p:
+        return Blobs(colour_names=table.names)
+    ox = _clamp(np.rint(targets[:, 0]).astype(np.int64) - p // 2, 0, w - p)
+    oy = _clamp(np.rint(targets[:, 1]).astype(np.int64) - p // 2, 0, h - p)
+    k = targets.shape[0]
+    # The patches side by side in one wide mosaic (OpenCV's cost is per row: keep rows long).
+    windows = sliding_window_view(image, (p, p), axis=(0, 1))
+    mosaic = np.ascontiguousarray(windows[oy, ox].transpose(2, 0, 3, 1)).reshape(p, k * p, 3)
+    hsv = cv2.cvtColor(mosaic, cv2.COLOR_BGR2HSV)
+    mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
+    mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
+    n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_32S)
+    if n <= 1:
+        return Blobs(colour_names=table.names)
+    lab3 = labels.reshape(p, k, p)  # (row, patch, column) view of the wide mosaic
+    border = np.zeros(n, dtype=bool)
+    for edge in (lab3[0], lab3[-1], lab3[:, :, 1], lab3[:, :, -1]):
+        border[edge] = True
+    border[0] = True
+
+    # In each patch, the component under the target, else the one with the labelled pixel
+    # nearest the target (outside the components that touch the patch's border).
+    ar = np.arange(k)
+    tu = targets[:, 0] - ox
+    tv = targets[:, 1] - oy
+    rows = _clamp(np.rint(tv).astype(np.int64), 0, p - 1)
+    cols = _clamp(np.rint(tu).astype(np.int64), 0, p - 1)
+    chosen = lab3[rows, ar, cols].astype(np.int64)
+    miss = np.flatnonzero(border[chosen])
+    if miss.size:
+        grid = np.arange(p, dtype=np.float32)
+        dx2 = np.square(grid[None, :] - tu[miss, None].astype(np.float32))
+        dy2 = np.square(grid[None, :] - tv[miss, None].astype(np.float32))
+        sub = lab3[:, miss, :]
+        d2 = np.where(border[sub], np.inf, dy2.T[:, :, None] + dx2[None, :, :]).transpose(1, 0, 2).reshape(miss.size, -1)
+        nearest = np.argmin(d2, axis=1)
+        r, c = np.divmod(nearest, p)
+        hit = np.isfinite(d2[np.arange(miss.size), nearest])
+        chosen[miss] = np.where(hit, sub[r, np.arange(miss.size), c], -1)
+    found = chosen > 0
+
+    # Moments of each chosen component, weighted by chroma within its mask dilated by one pixel.
+    own = lab3 == chosen[None, :, None]
+    own8 = own.view(np.uint8).reshape(p, k * p)
+    grown8 = cv2.dilate(own8, _KERNEL_3X3)
+    hue8, sat8, val8 = cv2.split(hsv)
+    chroma8 = cv2.multiply(sat8, val8, scale=1.0 / 255.0)
+    floor8 = int(round(config.floor_chroma * 255))
+    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8).astype(np.float32).reshape(p, k, p)
+    # Sums over each patch's rows and columns (float32 is exact enough here: a relative 1e-7 of
+    # a centroid is 1e-5 px), then the moments from them.
+    area = own.sum(axis=0, dtype=np.int32).sum(axis=1).astype(np.float64)
+    grid32 = np.arange(p, dtype=np.float32)
+    col_w = wgt.sum(axis=0).astype(np.float64)  # (patch, column)
+    row_w = wgt.sum(axis=2).T.astype(np.float64)  # (patch, row)
+    sw = col_w.sum(axis=1)
+    ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
+    sw = np.where(ok, sw, 1.0)
+    grid = grid32.astype(np.float64)
+    grid2 = np.square(grid)
+    # Explicit sums rather than matrix products: BLAS threads stall under load.
+    mx = (col_w * grid).sum(axis=1) / sw
+    my = (row_w * grid).sum(axis=1) / sw
+    cxx = np.maximum((col_w * grid2).sum(axis=1) / sw - mx * mx, 0.0)
+    cyy = np.maximum((row_w * grid2).sum(axis=1) / sw - my * my, 0.0)
+    row_wx = (wgt * grid32).sum(axis=2).astype(np.float64)  # (row, patch): sum of w x per row
+    cxy = (row_wx * grid[:, None]).sum(axis=0) / sw - mx * my
+    # Colour: mean hue, saturation and value of the blob's pixels in a 5x5 window at its centroid
+    # (hue as the mean difference to the window's first blob pixel, wrapped to half a turn).
+    wr = _clamp(np.rint(my).astype(np.int64), 2, p - 3)[:, None] + _OFF5[None, :, 0]
+    wc = _clamp(np.rint(mx).astype(np.int64), 2, p - 3)[:, None] + _OFF5[None, :, 1]
+    col_idx = ar[:, None] * p + wc
+    inside = own8[wr, col_idx].astype(bool)
+    n_in = np.maximum(inside.sum(axis=1), 1)
+    hue_w = hue8[wr, col_idx].astype(np.int16)
+    ref_hue = hue_w[ar, np.argmax(inside, axis=1)]
+    dh = (hue_w - ref_hue[:, None] + 90) % 180 - 90
+    mean_dh = np.where(inside, dh, 0).sum(axis=1) / n_in
+    sat = np.where(inside, sat8[wr, col_idx], 0).sum(axis=1) / (255.0 * n_in)
+    val = np.where(inside, val8[wr, col_idx], 0).sum(axis=1) / (255.0 * n_in)
+    uv = np.column_stack([mx + ox, my + oy])
+    # One blob seen from two targets: keep one copy.
+    keep = ok.copy()
+    if k > 1:
+        d = np.hypot(uv[:, None, 0] - uv[None, :, 0], uv[:, None, 1] - uv[None, :, 1])
+        dup = (d < 1.0) & ok[:, None] & ok[None, :]
+        keep &= ~np.triu(dup, k=1).any(axis=0)
+    uv, area = uv[keep], area[keep]
+    cxx, cyy, cxy = cxx[keep], cyy[keep], cxy[keep]
+    hue = (2.0 * (ref_hue[keep] + mean_dh[keep])) % 360.0
+    sat, val = sat[keep], val[keep]
+    tr = cxx + cyy
+    disc = np.sqrt(np.square(cxx - cyy) + 4 * np.square(cxy))
+    l1 = (tr + disc) / 2
+    l2 = np.maximum((tr - disc) / 2, 0.0)
+    roundness = np.sqrt(l2 / np.maximum(l1, 1e-12))
+    fill = area / np.maximum(4 * np.pi * np.sqrt(l1 * l2), 1e-12)
+    colour = table.classify(hue, sat, val)
+    return Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
+
+
+
+def detect(
+    image: np.ndarray,
+    table: ColourTable,
+    config: DetectConfig | None = None,
+    *,
+    targets: np.ndarray | None = None,
+    small: np.ndarray | None = None,
+) -> Blobs:
+    """Every marker-coloured blob of a frame, with sub-pixel centroids and colour classes.
+
+    Parameters
+    ----------
+    image:
+        ``(H, W, 3)`` BGR uint8 frame.
+    table:
+        The colour classes (:class:`ColourTable`).
+    config:
+        Detection settings (defaults when None).
+    targets:
+        ``(K, 2)`` pixel positions where blobs are expected (e.g. the tracker's predicted disc
+        positions): only patches around them are examined, the find pass is skipped.
+    small:
+        With ``targets``: ``(K,) bool``, the targets of small discs (see :func:`refine`).
+
+    Returns
+    -------
+    The :class:`Blobs` of the frame (empty arrays when there are none).
+    """
+    cfg = config if config is not None else DetectConfig()
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise VisionError(f"detect: expected an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
+    if targets is None:
+        cand, sides = find_candidates(image, table, cfg)
+        small = None if cfg.small_patch_px is None else sides + 8 <= cfg.small_patch_px
+        return refine(image, cand, table, cfg, small=small)
+    return refine(image, targets, table, cfg, small=small)

@@ -1,0 +1,475 @@
+"""The marker convention: how a robot shows the cameras who it is and where it points.
+
+Convention
+----------
+Every robot wears, on the plane ``Z = height_m`` (the top of the robot, metres above the floor):
+
+* a matte **body disc** of diameter ``body_diameter_m``, its id colour, centred on the robot's
+  axis, so the disc's centre on the marker plane is the robot's position ``(x, y)``;
+* a second, **smaller heading disc** of diameter ``heading_diameter_m`` and another colour, whose
+  centre lies ``heading_offset_m`` ahead of the body disc's centre along the robot's ``x`` axis,
+  so the direction body centre -> heading centre is the robot's heading ``theta`` (radians,
+  counter-clockwise from world ``+X``).
+
+A robot's identity is the ordered colour pair ``(body, heading)``. With ``K`` well-separated hues
+there are ``K * (K - 1)`` pairs: 6 hues 60 degrees apart give 30 identities. The two discs of a
+pair are told apart by their size (the heading disc is the smaller one), so ``(red, blue)`` and
+``(blue, red)`` are two different robots. The discs never touch (a gap of ``gap_m``), and the heading
+disc lies wholly on the robot (``heading_offset_m + heading_diameter_m / 2 <= robot_diameter_m /
+2``). Use matte paper or paint: specular highlights wash a disc out to white.
+
+Sizes for the reference set-up (1024x768 cameras 2 m above a 1.6 x 1.0 m table, the rig of
+:func:`vision.rig.synthetic_rig`: about 0.78 px per mm on the marker plane): body disc 30 mm
+(about 23 px), heading disc 14 mm (about 11 px), centres 27 mm apart (about 21 px; a 0.1 px
+centroid error then costs ``sqrt(2) * 0.1 / 21`` rad = 0.39 degrees of heading), a 5 mm gap
+(about 4 px) between them.
+
+Colours
+-------
+Each colour has detection thresholds (:class:`calibration.colours.ColourClass`, read with
+:func:`calibration.colours.parse_colour_table`) and a **paint**: the BGR colour, 0..255, that the
+disc has under neutral white light. The paint is what the synthetic renderer draws and what viewers
+display; the detector never uses it. A colour table without ``paint`` gets one derived from its
+hue (HSV saturation 0.75, value 0.8).
+
+File format (TOML)
+------------------
+::
+
+    [markers]
+    body_diameter_m = 0.030
+    heading_diameter_m = 0.014
+    heading_offset_m = 0.027
+    height_m = 0.031
+    robot_diameter_m = 0.070
+    robot_height_m = 0.030
+
+    [colours.red]          # thresholds as calibration.colours reads them, plus the paint
+    hue = 0
+    hue_tolerance = 25
+    saturation_min = 0.35
+    value_min = 0.25
+    paint = [51, 51, 204]  # B, G, R
+
+    [[robots]]
+    id = 1
+    name = "k1"
+    body = "red"
+    heading = "yellow"
+
+See ``flocklab/configs/markers-7.toml`` and ``markers-30.toml``.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from calibration.colours import ColourClass, parse_colour_table
+from calibration.errors import CalibrationError
+from vision.errors import MarkerConfigError
+
+#: Name used in error messages for configurations built in code.
+DEFAULT_SOURCE = "<default markers>"
+
+#: The six hues (degrees, 0..360) of the default colour set, 60 degrees apart.
+DEFAULT_HUES: dict[str, float] = {
+    "red": 0.0,
+    "yellow": 60.0,
+    "green": 120.0,
+    "cyan": 180.0,
+    "blue": 240.0,
+    "magenta": 300.0,
+}
+
+#: Default detection thresholds of every default colour (the ``[colours.<name>]`` keys).
+DEFAULT_THRESHOLDS: dict[str, float] = {"hue_tolerance": 25.0, "saturation_min": 0.35, "value_min": 0.25}
+
+#: Default geometry (metres); see the module docstring for the pixel figures.
+DEFAULT_GEOMETRY: dict[str, float] = {
+    "body_diameter_m": 0.030,
+    "heading_diameter_m": 0.014,
+    "heading_offset_m": 0.027,
+    "height_m": 0.031,
+    "robot_diameter_m": 0.070,
+    "robot_height_m": 0.030,
+}
+
+_GEOMETRY_FIELDS = tuple(DEFAULT_GEOMETRY)
+
+
+def paint_from_hue(hue_deg: float, saturation: float = 0.75, value: float = 0.8) -> tuple[int, int, int]:
+    """A BGR paint (0..255) for a hue in degrees (0..360), at HSV saturation and value 0..1."""
+    r, g, b = colorsys.hsv_to_rgb((hue_deg % 360.0) / 360.0, saturation, value)
+    return (round(b * 255), round(g * 255), round(r * 255))
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """One robot's identity: its id, a display name and its ordered colour pair.
+
+    Attributes
+    ----------
+    robot_id:
+        The robot's id (a non-negative integer, unique in a configuration).
+    name:
+        A label for displays and messages.
+    body:
+        Colour name of the body disc (on the robot's axis).
+    heading:
+        Colour name of the smaller heading disc (ahead of the body disc).
+    """
+
+    robot_id: int
+    name: str
+    body: str
+    heading: str
+
+
+@dataclass(frozen=True)
+class MarkerConfig:
+    """The markers of a fleet: colours, disc geometry and the robots' colour pairs.
+
+    Built and validated by :func:`load_markers` or :func:`default_markers`; constructing one
+    directly validates it too, naming ``source`` in errors.
+
+    Attributes
+    ----------
+    colours:
+        Detection classes by colour name.
+    paint:
+        BGR paint (0..255 each) by colour name: the disc colour under neutral white light.
+    body_diameter_m, heading_diameter_m:
+        Disc diameters, metres.
+    heading_offset_m:
+        Distance between the two disc centres on the marker plane, metres.
+    height_m:
+        Height of the marker plane above the floor, metres (>= ``robot_height_m``).
+    robot_diameter_m, robot_height_m:
+        The robot's cylinder (Khepera II: 70 mm wide, 30 mm tall), metres.
+    robots:
+        One :class:`MarkerSpec` per robot.
+    source:
+        The file the configuration came from, for messages.
+    """
+
+    colours: Mapping[str, ColourClass]
+    paint: Mapping[str, tuple[int, int, int]]
+    body_diameter_m: float
+    heading_diameter_m: float
+    heading_offset_m: float
+    height_m: float
+    robots: tuple[MarkerSpec, ...]
+    robot_diameter_m: float = 0.070
+    robot_height_m: float = 0.030
+    source: str = field(default=DEFAULT_SOURCE, compare=False)
+
+    def __post_init__(self) -> None:
+        src = self.source
+        for name in _GEOMETRY_FIELDS:
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+                raise MarkerConfigError(src, f"markers.{name}", f"must be a finite number of metres, got {value!r}")
+            if value <= 0:
+                raise MarkerConfigError(src, f"markers.{name}", f"must be positive, got {value}")
+            object.__setattr__(self, name, float(value))
+        if self.heading_diameter_m >= self.body_diameter_m:
+            raise MarkerConfigError(
+                src,
+                "markers.heading_diameter_m",
+                f"the heading disc ({self.heading_diameter_m} m) must be smaller than the body disc "
+                f"({self.body_diameter_m} m): size tells the two discs of a pair apart",
+            )
+        if self.gap_m <= 0:
+            raise MarkerConfigError(
+                src,
+                "markers.heading_offset_m",
+                f"the discs overlap: centres {self.heading_offset_m} m apart but radii add up to "
+                f"{(self.body_diameter_m + self.heading_diameter_m) / 2} m",
+            )
+        robot_r = self.robot_diameter_m / 2
+        if self.heading_offset_m + self.heading_diameter_m / 2 > robot_r + 1e-12:
+            raise MarkerConfigError(
+                src,
+                "markers.heading_offset_m",
+                f"the heading disc reaches {self.heading_offset_m + self.heading_diameter_m / 2} m from "
+                f"the axis, beyond the robot's radius {robot_r} m",
+            )
+        if self.body_diameter_m > self.robot_diameter_m:
+            raise MarkerConfigError(src, "markers.body_diameter_m", "the body disc is wider than the robot")
+        if self.height_m < self.robot_height_m:
+            raise MarkerConfigError(
+                src,
+                "markers.height_m",
+                f"the marker plane ({self.height_m} m) is below the robot's top ({self.robot_height_m} m)",
+            )
+        colours = dict(self.colours)
+        paint: dict[str, tuple[int, int, int]] = {}
+        for cname in colours:
+            value = self.paint.get(cname)
+            if value is None:
+                raise MarkerConfigError(src, f"colours.{cname}.paint", "missing")
+            paint[cname] = _checked_paint(value, src, f"colours.{cname}.paint")
+        object.__setattr__(self, "colours", colours)
+        object.__setattr__(self, "paint", paint)
+        robots = tuple(self.robots)
+        if not robots:
+            raise MarkerConfigError(src, "robots", "no robots configured")
+        seen_ids: dict[int, int] = {}
+        seen_names: dict[str, int] = {}
+        seen_pairs: dict[tuple[str, str], int] = {}
+        for i, spec in enumerate(robots):
+            where = f"robots[{i}]"
+            if not isinstance(spec.robot_id, int) or isinstance(spec.robot_id, bool) or spec.robot_id < 0:
+                raise MarkerConfigError(src, f"{where}.id", f"must be a non-negative integer, got {spec.robot_id!r}")
+            if spec.robot_id in seen_ids:
+                first = seen_ids[spec.robot_id]
+                raise MarkerConfigError(src, f"{where}.id", f"id {spec.robot_id} already used by robots[{first}]")
+            if spec.name in seen_names:
+                first = seen_names[spec.name]
+                raise MarkerConfigError(src, f"{where}.name", f"name {spec.name!r} already used by robots[{first}]")
+            for part in ("body", "heading"):
+                cname = getattr(spec, part)
+                if cname not in colours:
+                    raise MarkerConfigError(
+                        src, f"{where}.{part}", f"colour {cname!r} is not defined (defined: {', '.join(colours)})"
+                    )
+            if spec.body == spec.heading:
+                raise MarkerConfigError(src, f"{where}.heading", f"must differ from the body colour {spec.body!r}")
+            pair = (spec.body, spec.heading)
+            if pair in seen_pairs:
+                raise MarkerConfigError(
+                    src, f"{where}.heading", f"colour pair {pair} already used by robots[{seen_pairs[pair]}]"
+                )
+            seen_ids[spec.robot_id] = i
+            seen_names[spec.name] = i
+            seen_pairs[pair] = i
+        object.__setattr__(self, "robots", robots)
+
+    # ------------------------------------------------------------------ derived figures
+
+    @property
+    def gap_m(self) -> float:
+        """Clear distance between the two discs' edges on the marker plane, metres."""
+        return self.heading_offset_m - (self.body_diameter_m + self.heading_diameter_m) / 2
+
+    @property
+    def ids(self) -> np.ndarray:
+        """``(N,)`` int64 robot ids in configuration order."""
+        return np.array([spec.robot_id for spec in self.robots], dtype=np.int64)
+
+    @property
+    def colour_names(self) -> tuple[str, ...]:
+        """Colour names in definition order."""
+        return tuple(self.colours)
+
+    def spec(self, robot_id: int) -> MarkerSpec:
+        """The :class:`MarkerSpec` of ``robot_id``; :class:`KeyError` when there is none."""
+        for spec in self.robots:
+            if spec.robot_id == robot_id:
+                return spec
+        raise KeyError(robot_id)
+
+    def pairs(self) -> dict[tuple[str, str], int]:
+        """Robot id by ordered colour pair ``(body, heading)``."""
+        return {(spec.body, spec.heading): spec.robot_id for spec in self.robots}
+
+    def paint_array(self, robot_ids: np.ndarray, part: str) -> np.ndarray:
+        """``(N, 3)`` float BGR paints of the ``part`` (``"body"`` or ``"heading"``) disc of each robot.
+
+        Raises :class:`KeyError` for an id that is not configured.
+        """
+        by_id = {spec.robot_id: spec for spec in self.robots}
+        rows = [self.paint[getattr(by_id[int(i)], part)] for i in np.asarray(robot_ids).ravel()]
+        return np.array(rows, dtype=np.float64).reshape(-1, 3)
+
+
+def _checked_paint(value: Any, src: str, where: str) -> tuple[int, int, int]:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        raise MarkerConfigError(src, where, f"must be three integers [b, g, r], got {value!r}")
+    out = []
+    for v in value:
+        if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v <= 255:
+            raise MarkerConfigError(src, where, f"must be three integers 0..255 [b, g, r], got {value!r}")
+        out.append(v)
+    return (out[0], out[1], out[2])
+
+
+def _colours_from_table(table: Any, src: str) -> tuple[dict[str, ColourClass], dict[str, tuple[int, int, int]]]:
+    if not isinstance(table, dict) or not table:
+        raise MarkerConfigError(src, "colours", "must be a table of [colours.<name>] tables")
+    thresholds: dict[str, dict[str, Any]] = {}
+    paint: dict[str, tuple[int, int, int]] = {}
+    for cname, entry in table.items():
+        if not isinstance(entry, dict):
+            raise MarkerConfigError(src, f"colours.{cname}", "must be a table")
+        entry = dict(entry)
+        raw_paint = entry.pop("paint", None)
+        thresholds[cname] = entry
+        if raw_paint is not None:
+            paint[cname] = _checked_paint(raw_paint, src, f"colours.{cname}.paint")
+    try:
+        colours = parse_colour_table(thresholds, source=src)
+    except CalibrationError as exc:
+        field_name = getattr(exc, "field", "")
+        detail = getattr(exc, "detail", str(exc))
+        raise MarkerConfigError(src, field_name or "colours", detail) from exc
+    for cname, cls in colours.items():
+        paint.setdefault(cname, paint_from_hue(cls.hue_deg))
+    return colours, paint
+
+
+def markers_from_dict(doc: Mapping[str, Any], *, source: str = DEFAULT_SOURCE) -> MarkerConfig:
+    """Build a validated :class:`MarkerConfig` from a parsed TOML document.
+
+    Parameters
+    ----------
+    doc:
+        The document: a ``markers`` table of geometry (metres), a ``colours`` table of colour
+        tables and a ``robots`` array of tables (``id``, ``name``, ``body``, ``heading``).
+    source:
+        The file name for messages.
+
+    Raises
+    ------
+    MarkerConfigError
+        Naming ``source`` and the field at fault.
+    """
+    known = {"markers", "colours", "robots"}
+    for key in doc:
+        if key not in known:
+            raise MarkerConfigError(source, str(key), f"unknown table (expected {', '.join(sorted(known))})")
+    geometry = doc.get("markers")
+    if not isinstance(geometry, dict):
+        raise MarkerConfigError(source, "markers", "missing [markers] table of disc sizes and heights")
+    for key in geometry:
+        if key not in _GEOMETRY_FIELDS:
+            raise MarkerConfigError(source, f"markers.{key}", f"unknown field (expected {', '.join(_GEOMETRY_FIELDS)})")
+    values: dict[str, Any] = {}
+    for name in _GEOMETRY_FIELDS:
+        if name in geometry:
+            values[name] = geometry[name]
+        elif name in ("robot_diameter_m", "robot_height_m"):
+            values[name] = DEFAULT_GEOMETRY[name]
+        else:
+            raise MarkerConfigError(source, f"markers.{name}", "missing")
+    colours, paint = _colours_from_table(doc.get("colours"), source)
+    raw_robots = doc.get("robots")
+    if not isinstance(raw_robots, list) or not raw_robots:
+        raise MarkerConfigError(source, "robots", "missing [[robots]] entries (id, name, body, heading)")
+    robots = []
+    for i, entry in enumerate(raw_robots):
+        where = f"robots[{i}]"
+        if not isinstance(entry, dict):
+            raise MarkerConfigError(source, where, "must be a table")
+        for key in entry:
+            if key not in ("id", "name", "body", "heading"):
+                raise MarkerConfigError(source, f"{where}.{key}", "unknown field (expected id, name, body, heading)")
+        for key in ("id", "body", "heading"):
+            if key not in entry:
+                raise MarkerConfigError(source, f"{where}.{key}", "missing")
+        for key in ("body", "heading"):
+            if not isinstance(entry[key], str):
+                raise MarkerConfigError(source, f"{where}.{key}", f"must be a colour name, got {entry[key]!r}")
+        robot_id = entry["id"]
+        name = entry.get("name", f"robot-{robot_id}")
+        if not isinstance(name, str):
+            raise MarkerConfigError(source, f"{where}.name", f"must be a string, got {name!r}")
+        robots.append(MarkerSpec(robot_id=robot_id, name=name, body=entry["body"], heading=entry["heading"]))
+    return MarkerConfig(colours=colours, paint=paint, robots=tuple(robots), source=source, **values)
+
+
+def load_markers(path: str | PathLike[str]) -> MarkerConfig:
+    """Read and validate a marker configuration file (TOML, see the module docstring).
+
+    Raises
+    ------
+    MarkerConfigError
+        Naming the file and the field at fault (``field ''`` for a missing or unparsable file).
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MarkerConfigError(p, "", f"cannot read: {exc.strerror or exc}") from exc
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MarkerConfigError(p, "", f"not valid TOML: {exc}") from exc
+    return markers_from_dict(doc, source=str(p))
+
+
+def default_pairs(n_robots: int, colours: tuple[str, ...]) -> list[tuple[str, str]]:
+    """The first ``n_robots`` ordered pairs of ``colours``, best separated first.
+
+    Pairs are taken by hue step: first every colour with its neighbour ``(c[i], c[i+1])``, then
+    with the colour two steps on, and so on, so small fleets use every body colour once before any
+    repeats.
+    """
+    k = len(colours)
+    pairs = [(colours[i], colours[(i + step) % k]) for step in range(1, k) for i in range(k)]
+    if n_robots > len(pairs):
+        raise MarkerConfigError(
+            DEFAULT_SOURCE, "robots", f"{k} colours give {len(pairs)} identities, {n_robots} robots asked for"
+        )
+    return pairs[:n_robots]
+
+
+def default_markers_dict(n_robots: int) -> dict[str, Any]:
+    """The TOML document of :func:`default_markers` (what ``markers-7.toml`` and ``markers-30.toml`` hold)."""
+    if not isinstance(n_robots, int) or n_robots < 1:
+        raise MarkerConfigError(DEFAULT_SOURCE, "robots", f"need at least one robot, got {n_robots!r}")
+    colours = {
+        name: {"hue": hue, **DEFAULT_THRESHOLDS, "paint": list(paint_from_hue(hue))}
+        for name, hue in DEFAULT_HUES.items()
+    }
+    pairs = default_pairs(n_robots, tuple(DEFAULT_HUES))
+    robots = [{"id": i + 1, "name": f"k{i + 1}", "body": b, "heading": h} for i, (b, h) in enumerate(pairs)]
+    return {"markers": dict(DEFAULT_GEOMETRY), "colours": colours, "robots": robots}
+
+
+def default_markers(n_robots: int) -> MarkerConfig:
+    """The default marker set for ``n_robots`` robots (1..30), ids ``1..n_robots``.
+
+    Six hues 60 degrees apart (red, yellow, green, cyan, blue, magenta), the geometry of
+    :data:`DEFAULT_GEOMETRY` and the pairs of :func:`default_pairs`.
+    """
+    return markers_from_dict(default_markers_dict(n_robots), source=DEFAULT_SOURCE)
+
+
+def markers_to_toml(config: MarkerConfig) -> str:
+    """The TOML text of a configuration (the format :func:`load_markers` reads).
+
+    Colour thresholds are written from the :class:`~calibration.colours.ColourClass` fields
+    ``hue_deg``, ``hue_tol_deg``, ``sat_min`` and ``val_min``.
+    """
+    lines = ["# flocklab marker configuration: see vision/markers.py for the convention.", "", "[markers]"]
+    for name in _GEOMETRY_FIELDS:
+        lines.append(f"{name} = {getattr(config, name)!r}")
+    for cname, cls in config.colours.items():
+        b, g, r = config.paint[cname]
+        lines += [
+            "",
+            f"[colours.{cname}]",
+            f"hue = {float(cls.hue_deg)!r}",
+            f"hue_tolerance = {float(cls.hue_tol_deg)!r}",
+            f"saturation_min = {float(cls.sat_min)!r}",
+            f"value_min = {float(cls.val_min)!r}",
+        ]
+        if cls.sat_max != 1.0:
+            lines.append(f"saturation_max = {float(cls.sat_max)!r}")
+        if cls.val_max != 1.0:
+            lines.append(f"value_max = {float(cls.val_max)!r}")
+        lines.append(f"paint = [{b}, {g}, {r}]  # B, G, R")
+    for spec in config.robots:
+        lines += ["", "[[robots]]", f"id = {spec.robot_id}", f'name = "{spec.name}"']
+        lines += [f'body = "{spec.body}"', f'heading = "{spec.heading}"']
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,97 @@
+"""A synthetic two-camera rig over the table, for tests, the demo and ``flocklab render``.
+
+World frame: metres, the table's centre at the origin, its long side along ``X``, floor ``Z = 0``,
+``Z`` up. Two cameras hang side by side along ``X`` at the same height, each looking straight down
+at the centre of its half of the table; their views overlap over a band ``overlap`` metres wide
+around ``X = 0``, where a robot is seen by both.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calibration.camera import CameraModel, look_at
+from vision.errors import VisionError
+
+#: Distortion of the default rig (OpenCV order k1 k2 p1 p2 k3): a webcam's mild barrel distortion,
+#: about 13 px at the image corners.
+DEFAULT_DISTORTION: tuple[float, ...] = (-0.12, 0.03, 4e-4, -3e-4, 0.0)
+
+#: Offset of the principal point from the image centre, pixels: real lenses are never centred.
+PRINCIPAL_OFFSET_PX: tuple[float, float] = (3.7, -2.9)
+
+
+def synthetic_rig(
+    table: tuple[float, float] = (1.6, 1.0),
+    height: float = 2.0,
+    overlap: float = 0.3,
+    image_size: tuple[int, int] = (1024, 768),
+    distortion: tuple[float, ...] | np.ndarray = DEFAULT_DISTORTION,
+    *,
+    margin: float = 0.05,
+    names: tuple[str, str] = ("cam0", "cam1"),
+) -> tuple[CameraModel, CameraModel]:
+    """Two overhead cameras side by side whose views overlap over the middle of the table.
+
+    Camera ``names[0]`` covers ``X`` in ``[-table[0]/2 - margin, overlap/2]``, camera ``names[1]``
+    the mirror image, both ``Y`` in ``[-table[1]/2 - margin, table[1]/2 + margin]`` (on the floor,
+    ignoring distortion, which only widens the view). The focal length is the largest that covers
+    that; the image's long side lies along whichever world axis gives the finer resolution (for the
+    default table, along ``Y``: image ``u`` runs along world ``-Y``, image up is world ``+X``;
+    about 0.78 px per mm on the marker plane).
+
+    Parameters
+    ----------
+    table:
+        ``(length along X, width along Y)`` of the table, metres.
+    height:
+        Height of both optical centres above the floor, metres.
+    overlap:
+        Width of the band around ``X = 0`` that both cameras see, metres.
+    image_size:
+        ``(width, height)`` in pixels.
+    distortion:
+        OpenCV distortion coefficients of both cameras.
+    margin:
+        Floor seen beyond the table's edges, metres.
+    names:
+        The cameras' names.
+
+    Returns
+    -------
+    The two :class:`~calibration.camera.CameraModel` (``X < 0`` side first).
+    """
+    length, width = (float(table[0]), float(table[1]))
+    if not (length > 0 and width > 0):
+        raise VisionError(f"synthetic_rig: table must be two positive lengths, got {table!r}")
+    if not height > 0.2:
+        raise VisionError(f"synthetic_rig: height must exceed 0.2 m, got {height!r}")
+    if not 0 <= overlap < length:
+        raise VisionError(f"synthetic_rig: overlap must be in [0, {length}) m, got {overlap!r}")
+    w_px, h_px = (int(image_size[0]), int(image_size[1]))
+    x_lo, x_hi = -length / 2 - margin, overlap / 2
+    half_x = (x_hi - x_lo) / 2
+    half_y = width / 2 + margin
+    # Focal length (px) if the image's u axis runs along world X (landscape) or along Y (portrait).
+    half_u, half_v = (w_px - 1) / 2, (h_px - 1) / 2
+    f_landscape = min(half_u / half_x, half_v / half_y) * height
+    f_portrait = min(half_v / half_x, half_u / half_y) * height
+    if f_portrait > f_landscape:
+        f, up = f_portrait, (1.0, 0.0, 0.0)
+    else:
+        f, up = f_landscape, (0.0, 1.0, 0.0)
+    K = np.array(
+        [
+            [f, 0.0, half_u + PRINCIPAL_OFFSET_PX[0]],
+            [0.0, f, half_v + PRINCIPAL_OFFSET_PX[1]],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    dist = np.asarray(distortion, dtype=np.float64)
+    centre_x = (x_lo + x_hi) / 2
+    cams = []
+    for name, cx in zip(names, (centre_x, -centre_x), strict=True):
+        cams.append(
+            look_at(K, dist, (w_px, h_px), eye=(cx, 0.0, height), target=(cx, 0.0, 0.0), up=up, name=name)
+        )
+    return cams[0], cams[1]

@@ -1,0 +1,540 @@
+"""Frame sources: everything the tracker can take images from, behind one interface.
+
+A :class:`FrameSource` gives :class:`~vision.frames.Frame` objects with ``read()`` until it is
+exhausted (then ``None``), closes with ``close()``, is a context manager and iterates over its
+frames. Implementations:
+
+:class:`OpenCVDeviceSource`
+    A live camera (V4L2 index or device path), exposure and white balance locked where the camera
+    allows.
+:class:`VideoFileSource`
+    A video file (any container OpenCV reads, e.g. MJPG in AVI).
+:class:`ImageFolderSource`
+    A folder (or glob) of image files, sorted by name, timed by a sidecar or a fixed period.
+:class:`SyntheticSource`
+    The synthetic renderer's view of a stream of world states (with truth on every frame).
+:class:`ReplaySource`
+    One camera of a frame dataset (:mod:`vision.dataset`), with its times and truth.
+
+Timestamps are seconds on the run clock at mid-exposure. Errors are :class:`~vision.errors.SourceError`
+naming the device or file.
+"""
+
+from __future__ import annotations
+
+import csv
+import glob as globmod
+import itertools
+import math
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from os import PathLike
+from pathlib import Path
+from types import TracebackType
+from typing import Protocol, runtime_checkable
+
+import cv2
+import numpy as np
+
+from calibration.camera import CameraModel
+from vision.dataset import load_dataset
+from vision.degrade import Degradations
+from vision.errors import SourceError
+from vision.frames import Frame
+from vision.render import Renderer
+from vision.world import FrameTruth, WorldState
+
+#: Image file suffixes an :class:`ImageFolderSource` picks up.
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+#: Sidecar file of an image folder: ``filename,timestamp_s`` lines.
+TIMESTAMPS_FILE = "timestamps.csv"
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    """Anything that delivers frames: ``read()`` until ``None``, then ``close()``."""
+
+    def read(self) -> Frame | None:
+        """The next frame, or ``None`` when the source is exhausted (or the camera stopped)."""
+        ...
+
+    def close(self) -> None:
+        """Release the device or files; further reads return ``None``."""
+        ...
+
+    def __enter__(self) -> FrameSource: ...
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None: ...
+
+    def __iter__(self) -> Iterator[Frame]: ...
+
+
+class _Source:
+    """Shared context-manager and iteration behaviour of the sources."""
+
+    camera: str
+
+    def read(self) -> Frame | None:  # pragma: no cover - every subclass overrides it
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release resources (nothing to release by default)."""
+
+    def __enter__(self) -> _Source:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def __iter__(self) -> Iterator[Frame]:
+        while (frame := self.read()) is not None:
+            yield frame
+
+
+# ---------------------------------------------------------------------- OpenCV devices and files
+
+
+def _as_bgr(image: np.ndarray) -> np.ndarray:
+    """OpenCV's decoded image as ``(H, W, 3)`` uint8 BGR (grey and BGRA converted)."""
+    if image.ndim == 2:
+        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    if image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
+    if image.dtype != np.uint8:
+        return cv2.convertScaleAbs(image, alpha=255.0 / float(np.iinfo(image.dtype).max))
+    return np.ascontiguousarray(image)
+
+
+class OpenCVDeviceSource(_Source):
+    """A live camera through OpenCV (V4L2 on Linux).
+
+    Parameters
+    ----------
+    index_or_path:
+        V4L2 device index (``0``, or the string ``"0"``) or path (``/dev/video2``; any path
+        OpenCV opens).
+    width, height:
+        Requested image size, pixels; a camera that delivers another size is an error (its
+        calibration would not fit).
+    exposure:
+        Fixed exposure in the driver's units (V4L2 ``exposure_time_absolute``: 100 us steps), with
+        auto exposure off; ``None`` only tries to switch auto exposure off.
+    white_balance:
+        Fixed white-balance temperature, kelvin, with auto white balance off; ``None`` only tries
+        to switch it off.
+    camera:
+        The camera's name on its frames (as in its calibration).
+    exposure_s:
+        Exposure time, seconds: a frame's timestamp is its arrival time minus half of it
+        (mid-exposure) minus ``latency_s``.
+    latency_s:
+        Delay between the end of exposure and the frame's arrival, seconds (webcams: tens of ms).
+    clock:
+        The run clock, seconds (default :func:`time.monotonic`).
+
+    Attributes
+    ----------
+    locked:
+        ``{"exposure": bool, "white_balance": bool}``: whether each automatic control was switched
+        off (a camera may not allow it; colour thresholds then drift with the scene).
+
+    Raises
+    ------
+    SourceError
+        The device does not open, delivers another size, or refuses an explicit exposure or
+        white balance.
+    """
+
+    def __init__(
+        self,
+        index_or_path: int | str | PathLike[str],
+        *,
+        width: int = 1024,
+        height: int = 768,
+        exposure: float | None = None,
+        white_balance: float | None = None,
+        camera: str = "cam0",
+        exposure_s: float = 0.0,
+        latency_s: float = 0.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.camera = camera
+        self._clock = clock
+        self._offset = exposure_s / 2 + latency_s
+        self._index = 0
+        if isinstance(index_or_path, str) and index_or_path.isdigit():
+            index_or_path = int(index_or_path)  # "0" on a command line means camera 0
+        if isinstance(index_or_path, int):
+            self.device = f"camera {index_or_path}"
+            cap = cv2.VideoCapture(index_or_path, cv2.CAP_V4L2)
+        else:
+            self.device = str(index_or_path)
+            cap = cv2.VideoCapture(self.device)
+        if not cap.isOpened():
+            cap.release()
+            raise SourceError(self.device, "cannot be opened (no such device, or in use by another program)")
+        self._cap: cv2.VideoCapture | None = cap
+        cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)
+        cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
+        self.locked = {
+            # V4L2 through OpenCV takes the driver's value (1 manual, 3 aperture priority); older
+            # builds and the libv4l wrapper want 0.25 for manual.
+            "exposure": bool(cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1) or cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 0.25)),
+            "white_balance": bool(cap.set(cv2.CAP_PROP_AUTO_WB, 0)),
+        }
+        if exposure is not None and not cap.set(cv2.CAP_PROP_EXPOSURE, float(exposure)):
+            self.close()
+            raise SourceError(self.device, f"refuses a fixed exposure of {exposure} (--exposure)")
+        if white_balance is not None and not cap.set(cv2.CAP_PROP_WB_TEMPERATURE, float(white_balance)):
+            self.close()
+            raise SourceError(self.device, f"refuses a fixed white balance of {white_balance} K (--white-balance)")
+        self._size = (width, height)
+
+    def read(self) -> Frame | None:
+        """The next frame; ``None`` once the device stops delivering or is closed."""
+        if self._cap is None:
+            return None
+        ok, image = self._cap.read()
+        arrival = self._clock()
+        if not ok or image is None:
+            return None
+        image = _as_bgr(image)
+        if (image.shape[1], image.shape[0]) != self._size:
+            size = f"{image.shape[1]}x{image.shape[0]}"
+            self.close()
+            raise SourceError(self.device, f"delivers {size} images, not the {self._size[0]}x{self._size[1]} asked for")
+        frame = Frame(image=image, timestamp=arrival - self._offset, camera=self.camera, index=self._index)
+        self._index += 1
+        return frame
+
+    def close(self) -> None:
+        """Release the device."""
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+
+class VideoFileSource(_Source):
+    """Frames of a video file, timed by their position in it.
+
+    Parameters
+    ----------
+    path:
+        The video file (any container and codec OpenCV reads: MJPG in AVI always works).
+    camera:
+        The camera's name on its frames.
+    period:
+        Time between frames, seconds; default ``1 / fps`` from the file.
+    start_time:
+        Timestamp of the first frame, seconds.
+
+    Raises
+    ------
+    SourceError
+        The file does not exist, does not open as a video, or has no frame rate and no
+        ``period`` was given.
+    """
+
+    def __init__(
+        self,
+        path: str | PathLike[str],
+        *,
+        camera: str = "cam0",
+        period: float | None = None,
+        start_time: float = 0.0,
+    ) -> None:
+        self.path = Path(path)
+        self.camera = camera
+        if not self.path.is_file():
+            raise SourceError(self.path, "no such video file")
+        cap = cv2.VideoCapture(str(self.path))
+        if not cap.isOpened():
+            cap.release()
+            raise SourceError(self.path, "cannot be opened as a video (unknown container or codec)")
+        if period is None:
+            fps = cap.get(cv2.CAP_PROP_FPS)
+            if not (math.isfinite(fps) and fps > 0):
+                cap.release()
+                raise SourceError(self.path, "has no frame rate: give the period between frames")
+            period = 1.0 / fps
+        self.period = float(period)
+        self._start = float(start_time)
+        self._cap: cv2.VideoCapture | None = cap
+        self._index = 0
+
+    def read(self) -> Frame | None:
+        """The next frame, ``None`` at the end of the file."""
+        if self._cap is None:
+            return None
+        ok, image = self._cap.read()
+        if not ok or image is None:
+            return None
+        frame = Frame(
+            image=_as_bgr(image),
+            timestamp=self._start + self._index * self.period,
+            camera=self.camera,
+            index=self._index,
+        )
+        self._index += 1
+        return frame
+
+    def close(self) -> None:
+        """Release the file."""
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+
+# ---------------------------------------------------------------------- image files
+
+
+def _image_files(folder_or_glob: str | PathLike[str]) -> tuple[list[Path], Path]:
+    text = str(folder_or_glob)
+    p = Path(text)
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
+        return files, p
+    if any(ch in text for ch in "*?["):
+        files = sorted(Path(f) for f in globmod.glob(text) if Path(f).is_file())
+        return files, Path(text).parent
+    raise SourceError(text, "no such folder (give a folder of images or a glob such as 'run/*.png')")
+
+
+def _read_sidecar(path: Path) -> dict[str, float]:
+    out: dict[str, float] = {}
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            for number, row in enumerate(csv.reader(f), start=1):
+                if not row or row[0].startswith("#"):
+                    continue
+                if len(row) != 2:
+                    raise SourceError(path, f"line {number}: expected 'filename,timestamp_s'")
+                try:
+                    out[row[0].strip()] = float(row[1])
+                except ValueError:
+                    if number == 1:
+                        continue  # a header line
+                    raise SourceError(path, f"line {number}: timestamp {row[1]!r} is not a number") from None
+    except OSError as exc:
+        raise SourceError(path, f"cannot read: {exc.strerror or exc}") from exc
+    return out
+
+
+class ImageFolderSource(_Source):
+    """Image files, sorted by name, one frame each.
+
+    Parameters
+    ----------
+    folder_or_glob:
+        A folder (its ``.png .jpg .jpeg .bmp .tif .tiff`` files) or a glob pattern.
+    camera:
+        The camera's name on its frames.
+    period:
+        Time between frames, seconds, when there is no timestamp sidecar.
+    timestamps:
+        Explicit timestamps (seconds), one per file; overrides the sidecar and ``period``.
+    start_time:
+        Timestamp of the first frame with ``period``, seconds.
+    truths:
+        For datasets: the truth of each frame (attached to the frames).
+
+    Timestamps come, in order of preference, from ``timestamps``, from a sidecar
+    ``timestamps.csv`` beside the images (``filename,timestamp_s`` lines, an optional header),
+    or from ``start_time + index * period``.
+
+    Raises
+    ------
+    SourceError
+        No such folder, no images, no way to time them, or (when read) a file that is not an image.
+    """
+
+    def __init__(
+        self,
+        folder_or_glob: str | PathLike[str],
+        *,
+        camera: str = "cam0",
+        period: float | None = None,
+        timestamps: Sequence[float] | None = None,
+        start_time: float = 0.0,
+        truths: Sequence[FrameTruth | None] | None = None,
+    ) -> None:
+        self.camera = camera
+        self.files, folder = _image_files(folder_or_glob)
+        if not self.files:
+            raise SourceError(folder_or_glob, f"no image files ({', '.join(IMAGE_SUFFIXES)})")
+        if timestamps is not None:
+            times = [float(t) for t in timestamps]
+        elif (folder / TIMESTAMPS_FILE).is_file():
+            sidecar = _read_sidecar(folder / TIMESTAMPS_FILE)
+            missing = [f.name for f in self.files if f.name not in sidecar]
+            if missing:
+                raise SourceError(folder / TIMESTAMPS_FILE, f"no timestamp for {missing[0]}")
+            times = [sidecar[f.name] for f in self.files]
+        elif period is not None:
+            times = [start_time + i * float(period) for i in range(len(self.files))]
+        else:
+            raise SourceError(folder_or_glob, f"no {TIMESTAMPS_FILE} beside the images: give the period between frames")
+        if len(times) != len(self.files):
+            raise SourceError(folder_or_glob, f"{len(times)} timestamps for {len(self.files)} images")
+        if truths is not None and len(truths) != len(self.files):
+            raise SourceError(folder_or_glob, f"{len(truths)} truth records for {len(self.files)} images")
+        self.timestamps = times
+        self._truths = truths
+        self._index = 0
+        self._closed = False
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def read(self) -> Frame | None:
+        """The next image, ``None`` after the last."""
+        if self._closed or self._index >= len(self.files):
+            return None
+        path = self.files[self._index]
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise SourceError(path, "cannot be read as an image")
+        truth = self._truths[self._index] if self._truths is not None else None
+        frame = Frame(
+            image=_as_bgr(image), timestamp=self.timestamps[self._index], camera=self.camera, index=self._index, truth=truth
+        )
+        self._index += 1
+        return frame
+
+    def close(self) -> None:
+        """Stop; further reads return ``None``."""
+        self._closed = True
+
+
+class ReplaySource(ImageFolderSource):
+    """One camera of a frame dataset (``flocklab render`` output, see :mod:`vision.dataset`).
+
+    Frames carry the dataset's timestamps and, for rendered datasets, their truth.
+
+    Parameters
+    ----------
+    dataset:
+        The dataset folder.
+    camera:
+        The camera's name (a key of ``cameras`` in its ``rig.yaml``).
+
+    Raises
+    ------
+    SourceError
+        (:class:`~vision.errors.DatasetError`) a missing or malformed ``rig.yaml``, an unknown
+        camera, or frame files that do not match the index.
+    """
+
+    def __init__(self, dataset: str | PathLike[str], camera: str) -> None:
+        self.dataset = load_dataset(dataset)
+        if camera not in self.dataset.frames:
+            known = ", ".join(self.dataset.cameras)
+            raise SourceError(self.dataset.root / "rig.yaml", f"no camera {camera!r} (cameras: {known})")
+        times, truths = self.dataset.read_index(camera)
+        folder = self.dataset.frames[camera]
+        if not folder.is_dir():
+            raise SourceError(folder, "frame folder missing")
+        super().__init__(
+            folder,
+            camera=camera,
+            timestamps=times,
+            truths=truths if all(t is not None for t in truths) else None,
+        )
+
+    def calibration(self) -> CameraModel:
+        """The camera's calibration from the dataset."""
+        return self.dataset.camera(self.camera)
+
+
+# ---------------------------------------------------------------------- synthetic
+
+
+class SyntheticSource(_Source):
+    """A camera's rendered view of a stream of world states; every frame carries its truth.
+
+    Parameters
+    ----------
+    renderer:
+        The renderer (its marker configuration is what the robots wear).
+    camera:
+        The calibrated camera; its ``name`` names the frames.
+    worlds:
+        World states in time order (a list, or a generator such as
+        :func:`vision.motion.random_motion` sliced with :func:`itertools.islice`); each state's
+        ``t`` becomes the frame's timestamp.
+    degradations:
+        What the camera does to its images (default: none). The attribute of the same name may be
+        reassigned between reads: a lighting change or a white-balance jump in mid-run.
+    rng:
+        Seed or generator of the sensor noise.
+    fail_after:
+        After this many frames the camera goes dark: ``read()`` returns ``None`` (the world
+        stream is still consumed, so sources sharing it stay in step).
+    """
+
+    def __init__(
+        self,
+        renderer: Renderer,
+        camera: CameraModel,
+        worlds: Iterable[WorldState],
+        degradations: Degradations | None = None,
+        *,
+        rng: np.random.Generator | int | None = None,
+        fail_after: int | None = None,
+    ) -> None:
+        self.renderer = renderer
+        self.model = camera
+        self.camera = camera.name
+        self.degradations = degradations if degradations is not None else Degradations.none()
+        self._worlds: Iterator[WorldState] | None = iter(worlds)
+        self._rng = np.random.default_rng(rng)
+        self._fail_after = fail_after
+        self._index = 0
+
+    def read(self) -> Frame | None:
+        """Render the next world state; ``None`` when the stream ends or the camera went dark."""
+        if self._worlds is None:
+            return None
+        world = next(self._worlds, None)
+        if world is None:
+            self._worlds = None
+            return None
+        if self._fail_after is not None and self._index >= self._fail_after:
+            self._index += 1
+            return None
+        rendered = self.renderer.render(self.model, world, self.degradations, self._rng)
+        frame = Frame(
+            image=rendered.image, timestamp=world.t, camera=self.camera, index=self._index, truth=rendered.truth
+        )
+        self._index += 1
+        return frame
+
+    def close(self) -> None:
+        """Stop; further reads return ``None``."""
+        self._worlds = None
+
+
+def synthetic_sources(
+    renderer: Renderer,
+    cameras: Sequence[CameraModel],
+    worlds: Iterable[WorldState],
+    degradations: Degradations | None = None,
+    *,
+    rng: np.random.Generator | int | None = None,
+) -> tuple[SyntheticSource, ...]:
+    """One :class:`SyntheticSource` per camera, all seeing the same world stream.
+
+    The stream is shared (:func:`itertools.tee`), so read the sources in step (one frame from
+    each per tick); each camera gets its own noise generator spawned from ``rng``.
+    """
+    streams = itertools.tee(iter(worlds), len(cameras))
+    gens = np.random.default_rng(rng).spawn(len(cameras))
+    return tuple(
+        SyntheticSource(renderer, cam, stream, degradations, rng=gen)
+        for cam, stream, gen in zip(cameras, streams, gens, strict=True)
+    )

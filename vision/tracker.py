@@ -1,0 +1,353 @@
+"""The tracker pipeline: frames of the cameras in, a :class:`~vision.poses.PoseSet` out, every tick.
+
+One tick: for each camera that delivered a fresh frame, detect the colour blobs
+(:mod:`vision.detect`), pair them into markers (:mod:`vision.identify`), map the disc centres
+onto the marker plane (:mod:`vision.geometry`); then assign the markers to the robots' tracks,
+fuse the cameras (:mod:`vision.fusion`) and update the tracks (:mod:`vision.tracking`).
+
+Detection runs on the whole frame every ``full_frame_every`` ticks, whenever nothing is tracked
+yet or a track has no velocity estimate yet (just born); in between only patches around the
+predicted disc positions of the tracked robots are examined, and a camera falls back to its whole
+frame at once when a robot it saw at the previous tick is not found where it was predicted. New
+robots are therefore picked up within ``full_frame_every`` ticks. A camera that delivers no frame,
+or only a stale one, is reported ``uncovered``: the other goes on, and the robots only it saw
+coast and are reported lost after the configured time.
+
+Frames: world (metres, radians), image (pixels, OpenCV's convention); times are seconds on the
+run clock, mid-exposure.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from calibration.camera import CameraModel
+from vision.detect import Blobs, ColourTable, DetectConfig, detect
+from vision.errors import VisionError
+from vision.frames import Frame
+from vision.geometry import PlaneMap, poses_from_plane
+from vision.identify import IdentifyConfig, Identifier, Markers
+from vision.markers import MarkerConfig
+from vision.poses import CameraHealth, PoseSet, TrackerHealth, quality_from_error
+from vision.tracking import Measurements, TrackingConfig, TrackTable
+
+if TYPE_CHECKING:
+    from vision.sources import FrameSource
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of the tracker pipeline.
+
+    Attributes
+    ----------
+    period_s:
+        The vision period (s): :meth:`Tracker.track` paces itself to it when asked to.
+    max_skew_s:
+        A frame older than the newest frame of the tick by more than this (s), or not newer than
+        the camera's previous frame, is stale and not used.
+    centroid_error_px:
+        Expected 1-sigma centroid error of a disc (pixels): sets the fusion weights and the
+        reported errors (with each camera's pixel footprint).
+    full_frame_every:
+        Run the whole-frame detection at least every this many ticks (1 = always).
+    window_margin_px:
+        Extra room (pixels) around a predicted disc in the windowed detection.
+    detect, identify, tracking:
+        Settings of the stages.
+    """
+
+    period_s: float = 0.1
+    max_skew_s: float = 0.05
+    centroid_error_px: float = 0.05
+    full_frame_every: int = 10
+    window_margin_px: float = 12.0
+    detect: DetectConfig = field(default_factory=DetectConfig)
+    identify: IdentifyConfig = field(default_factory=IdentifyConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("period_s", "max_skew_s", "centroid_error_px", "window_margin_px"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value <= 0:
+                raise VisionError(f"tracker config: {name} must be positive, got {value!r}")
+        if not isinstance(self.full_frame_every, int) or self.full_frame_every < 1:
+            raise VisionError(
+                f"tracker config: full_frame_every must be an integer >= 1, got {self.full_frame_every!r}"
+            )
+
+
+@dataclass(frozen=True)
+class CameraTick:
+    """What one camera contributed to a tick (for viewers and recorders).
+
+    ``blobs`` and ``markers`` are None when the camera delivered no usable frame.
+    """
+
+    camera: str
+    timestamp: float
+    blobs: Blobs | None
+    markers: Markers | None
+    full_frame: bool
+
+
+def _disc_px(cameras: Sequence[CameraModel], markers: MarkerConfig) -> tuple[float, float]:
+    """Largest diameters (pixels) of the body and heading discs anywhere on the cameras' images."""
+    finest = np.inf
+    for cam in cameras:
+        w, h = cam.image_size
+        u, v = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 7))
+        plane = cam.image_to_plane(np.column_stack([u.ravel(), v.ravel()]), markers.height_m)
+        fp = cam.pixel_footprint(plane)
+        fp = fp[np.isfinite(fp)]
+        if fp.size:
+            finest = min(finest, float(fp.min()))
+    if not np.isfinite(finest):
+        raise VisionError("tracker: the cameras do not see the marker plane")
+    return markers.body_diameter_m / finest, markers.heading_diameter_m / finest
+
+
+def _patch(disc_px: float, margin_px: float) -> int:
+    """Odd patch side (pixels) holding a disc of ``disc_px`` plus ``margin_px`` on each side."""
+    return max(int(np.ceil(disc_px + 2 * margin_px)) | 1, 9)
+
+
+class Tracker:
+    """Two-camera (or more) colour-marker tracker with persistent identities.
+
+    Parameters
+    ----------
+    cameras:
+        The calibrated cameras, in the order of the frames given to :meth:`process`.
+    markers:
+        The marker configuration (robots, colours, disc sizes, height).
+    config:
+        Pipeline settings; defaults when None. The refine patch sizes are derived from the disc
+        sizes in pixels (the given ``detect.patch_px`` and ``small_patch_px`` are replaced).
+
+    Attributes
+    ----------
+    find_config, window_config:
+        The detection settings of the whole-frame and of the windowed passes.
+    last:
+        What each camera contributed to the last tick (:class:`CameraTick`).
+    """
+
+    def __init__(
+        self,
+        cameras: Sequence[CameraModel],
+        markers: MarkerConfig,
+        config: TrackerConfig | None = None,
+    ) -> None:
+        if not cameras:
+            raise VisionError("tracker: no cameras given")
+        if len(cameras) > 8:
+            raise VisionError("tracker: at most 8 cameras (the camera bitmask is a uint8)")
+        self.cameras = tuple(cameras)
+        self.names = tuple(c.name or f"cam{i}" for i, c in enumerate(self.cameras))
+        self.markers = markers
+        cfg = config if config is not None else TrackerConfig()
+        body_px, head_px = _disc_px(self.cameras, markers)
+        m = cfg.window_margin_px
+        self.find_config = replace(cfg.detect, patch_px=_patch(body_px, 4.0), small_patch_px=_patch(head_px, 4.0))
+        self.window_config = replace(cfg.detect, patch_px=_patch(body_px, m), small_patch_px=_patch(head_px, m))
+        self.config = cfg
+        self.table = ColourTable(markers.colours)
+        self.identifier = Identifier(markers, cfg.identify)
+        self.planes = tuple(PlaneMap(cam, markers.height_m) for cam in self.cameras)
+        self.tracks = TrackTable(markers.ids, cfg.tracking)
+        n = len(self.cameras)
+        self._ok = [0] * n
+        self._missing = [0] * n
+        self._stale = [0] * n
+        self._last_ts: list[float | None] = [None] * n
+        self._tick = 0
+        self.last: tuple[CameraTick, ...] = ()
+
+    # ------------------------------------------------------------------ one tick
+
+    def process(self, frames: Sequence[Frame | None]) -> PoseSet:
+        """Run one tick on one frame per camera (None for a camera that delivered nothing).
+
+        Returns
+        -------
+        The :class:`~vision.poses.PoseSet` of the tick, timestamped with the newest frame (or,
+        when no camera delivered, one period after the previous tick).
+        """
+        if len(frames) != len(self.cameras):
+            raise VisionError(f"tracker: {len(frames)} frames for {len(self.cameras)} cameras")
+        newer = [
+            f is not None and (self._last_ts[c] is None or f.timestamp > self._last_ts[c])
+            for c, f in enumerate(frames)
+        ]
+        stamps = [f.timestamp for f, ok in zip(frames, newer, strict=True) if ok and f is not None]
+        if stamps:
+            t = max(stamps)
+        elif self.tracks.t_last is not None:
+            t = self.tracks.t_last + self.config.period_s
+        else:
+            t = 0.0
+        use_full = self._tick % self.config.full_frame_every == 0 or self._needs_full()
+        per_camera: list[Measurements] = []
+        details: list[CameraTick] = []
+        healths: list[CameraHealth] = []
+        for c, (cam, frame) in enumerate(zip(self.cameras, frames, strict=True)):
+            name = self.names[c]
+            if frame is None or not newer[c] or t - frame.timestamp > self.config.max_skew_s:
+                self._missing[c] += frame is None
+                self._stale[c] += frame is not None
+                per_camera.append(Measurements.empty(t))
+                details.append(CameraTick(name, t, None, None, False))
+                healths.append(
+                    CameraHealth(name, self._ok[c], self._missing[c], self._stale[c], False)
+                )
+                continue
+            if frame.camera and cam.name and frame.camera != cam.name:
+                raise VisionError(
+                    f"tracker: frame from camera {frame.camera!r} given in the place of {cam.name!r}"
+                )
+            self._ok[c] += 1
+            self._last_ts[c] = frame.timestamp
+            blobs, found, full = self._camera_tick(c, frame, use_full)
+            per_camera.append(self._measure(frame, found))
+            details.append(CameraTick(name, frame.timestamp, blobs, found, full))
+            healths.append(
+                CameraHealth(
+                    name,
+                    self._ok[c],
+                    self._missing[c],
+                    self._stale[c],
+                    True,
+                    len(blobs),
+                    found.unmatched,
+                    len(found),
+                )
+            )
+        update = self.tracks.step(t, per_camera)
+        self._tick += 1
+        self.last = tuple(details)
+        alive = np.flatnonzero(update.alive)
+        order = alive[np.argsort(self.tracks.ids[alive], kind="stable")]
+        health = TrackerHealth(
+            cameras=tuple(healths),
+            disagreement_m=update.fused.median_disagreement_m,
+            n_both=update.fused.n_both,
+            uncovered=tuple(h.name for h in healths if not h.delivering),
+        )
+        error = update.error_m[order]
+        return PoseSet(
+            t=t,
+            ids=self.tracks.ids[order].copy(),
+            xy=update.xy[order],
+            theta=update.theta[order],
+            age=update.age[order],
+            error_m=error,
+            quality=quality_from_error(error),
+            cameras=update.cameras[order],
+            lost=tuple(int(i) for i in np.sort(self.tracks.ids[update.lost])),
+            health=health,
+        )
+
+    def _needs_full(self) -> bool:
+        """Whole-frame detection is needed: nothing tracked, or a track without a velocity yet."""
+        tr = self.tracks
+        return not tr.alive.any() or bool(np.any(tr.alive & ~tr.v_known))
+
+    def _camera_tick(self, c: int, frame: Frame, full: bool) -> tuple[Blobs, Markers, bool]:
+        """Detect, identify and map one camera's frame.
+
+        Windowed detection (patches around the predicted discs) falls back to the whole frame
+        when a robot this camera saw at the previous tick is not found where it was predicted.
+        Returns the blobs, the markers and whether the whole frame was searched.
+        """
+        plane = self.planes[c]
+        if not full:
+            targets, small, expected = self._predicted_pixels(c, frame.timestamp)
+            blobs = detect(frame.image, self.table, self.window_config, targets=targets, small=small)
+            found = self.identifier.identify(blobs, plane)
+            if np.isin(expected, found.ids).all():
+                return blobs, found, False
+        blobs = detect(frame.image, self.table, self.find_config)
+        return blobs, self.identifier.identify(blobs, plane), True
+
+    def _measure(self, frame: Frame, found: Markers) -> Measurements:
+        xy, theta, err = poses_from_plane(
+            found.body_xyz, found.head_xyz, found.footprint_m, self.config.centroid_error_px
+        )
+        good = np.isfinite(err) & np.all(np.isfinite(xy), axis=1)
+        return Measurements(frame.timestamp, found.ids[good], xy[good], theta[good], err[good])
+
+    def _predicted_pixels(self, c: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Predicted disc pixels of the tracked robots in camera ``c`` at time ``t``.
+
+        Returns
+        -------
+        ``(targets (K, 2), small (K,) bool, expected ids)``: the body and heading disc pixels
+        that fall inside the image (``small`` marks the heading discs), and the ids of the robots
+        camera ``c`` saw at the previous tick whose discs are predicted well inside it.
+        """
+        tr = self.tracks
+        rows = np.flatnonzero(tr.alive)
+        if rows.size == 0:
+            return np.empty((0, 2)), np.empty(0, bool), np.empty(0, np.int64)
+        xy, theta = tr.predict(t)
+        h = self.markers.height_m
+        d = self.markers.heading_offset_m
+        body = np.column_stack([xy[rows], np.full(rows.size, h)])
+        head = body.copy()
+        head[:, 0] += d * np.cos(theta[rows])
+        head[:, 1] += d * np.sin(theta[rows])
+        cam = self.cameras[c]
+        uv = cam.world_to_image(np.concatenate([body, head]))
+        w, hh = cam.image_size
+        margin = self.window_config.patch_px / 2
+
+        def within(e: float) -> np.ndarray:
+            with np.errstate(invalid="ignore"):
+                return (uv[:, 0] >= e) & (uv[:, 0] <= w - 1 - e) & (uv[:, 1] >= e) & (uv[:, 1] <= hh - 1 - e)
+
+        near = within(0.0)
+        well = within(margin)
+        saw = (tr.cameras_last[rows] >> c) & 1 == 1
+        expected = tr.ids[rows][saw & well[: rows.size] & well[rows.size :]]
+        small = np.repeat([False, True], rows.size)
+        return uv[near], small[near], expected
+
+    # ------------------------------------------------------------------ streams
+
+    def track(self, sources: Sequence[FrameSource], *, pace: bool = False) -> Iterator[PoseSet]:
+        """Pose sets, one per tick, from one frame source per camera.
+
+        Parameters
+        ----------
+        sources:
+            One :class:`~vision.sources.FrameSource` (anything with ``read() -> Frame | None``)
+            per camera, in the cameras' order (the caller opens and closes them). A source that returns None delivers nothing this
+            tick (its camera is reported uncovered); the stream ends when none delivers.
+        pace:
+            Sleep so that ticks start one ``period_s`` apart (for live cameras whose drivers do not
+            pace themselves); False runs as fast as the frames come.
+
+        Yields
+        ------
+        One :class:`~vision.poses.PoseSet` per tick.
+        """
+        if len(sources) != len(self.cameras):
+            raise VisionError(f"tracker: {len(sources)} sources for {len(self.cameras)} cameras")
+        readers = [s.read for s in sources]
+        next_start = time.monotonic()
+        while True:
+            if pace:
+                delay = next_start - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                next_start = max(next_start + self.config.period_s, time.monotonic())
+            frames = [read() for read in readers]
+            if all(f is None for f in frames):
+                return
+            yield self.process(frames)
