@@ -59,6 +59,10 @@ class Scenario:
     start_side, start_centre, min_spacing:
         Edge of the square (cube) start area for ``agents`` robots (m), its centre (m), and the
         smallest distance between two start positions (m; at least a robot diameter).
+    start_reach:
+        ``None`` for a uniform random start; a distance (m, above ``min_spacing`` and at most
+        ``r``) for a random *connected* start, each robot placed within that distance of one
+        already placed, so the interaction graph is connected at the start.
     rendezvous, rendezvous_velocity:
         Rendez-vous point (m) and its velocity (m/s), or ``None`` for free flocking.
     obstacles, obstacle_margin:
@@ -89,6 +93,7 @@ class Scenario:
     start_side: float = 1.0
     start_centre: tuple[float, ...] = (0.0, 0.0)
     min_spacing: float = 0.08
+    start_reach: float | None = None
     rendezvous: tuple[float, ...] | None = (0.0, 0.0)
     rendezvous_velocity: tuple[float, ...] | None = None
     obstacles: tuple[Obstacle, ...] = ()
@@ -122,6 +127,9 @@ class Scenario:
         _check(self.agents * self.min_spacing**self.dim <= 0.5 * (self.start_side + self.min_spacing) ** self.dim,
                "start.side", self.start_side,
                f"is too small for {self.agents} robots {self.min_spacing} m apart: enlarge it")
+        if self.start_reach is not None:
+            _check(self.min_spacing < self.start_reach <= self.r, "start.reach", self.start_reach,
+                   f"must lie above start.min_spacing = {self.min_spacing} and at most r = {self.r}")
         _check(len(self.start_centre) == self.dim, "start.centre", self.start_centre, f"needs {self.dim} coordinates")
         if self.rendezvous is not None:
             _check(len(self.rendezvous) == self.dim, "rendezvous.position", self.rendezvous,
@@ -179,9 +187,10 @@ class Scenario:
         return World(d=self.d, r=self.r, dt=self.dt, rendezvous=rv, obstacles=obstacles, noise=noise)
 
     def start(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Random start positions (N, dim), m, spaced by ``min_spacing``, and headings (N,), rad."""
+        """Random start positions (N, dim), m, spaced by ``min_spacing`` (and connected within
+        ``start_reach`` when set), and headings (N,), rad."""
         positions = random_start(self.agents, self.dim, self.start_side, self.min_spacing, rng,
-                                 np.array(self.start_centre))
+                                 np.array(self.start_centre), reach=self.start_reach)
         return positions, random_headings(self.agents, rng)
 
 
@@ -207,7 +216,7 @@ _TOP = {"name", "description", "agents", "dim", "controller", "d", "r", "dt", "s
         "start", "rendezvous", "obstacles", "obstacle_margin", "vehicle", "noise", "metrics", "nsb",
         "olfati"}
 _TABLES = {
-    "start": {"side", "centre", "min_spacing"},
+    "start": {"side", "centre", "min_spacing", "reach"},
     "rendezvous": {"position", "velocity"},
     "vehicle": {"model", "heading", "look_ahead", "heading_gain", "dither", "max_speed",
                 "max_turn_rate_deg", "wheel_step", "wheel_base"},
@@ -275,6 +284,8 @@ def from_mapping(data: Mapping[str, Any], default_name: str = "scenario") -> Sce
         kw["start_side"] = _get(start, "side", float, prefix="start.")
     if "min_spacing" in start:
         kw["min_spacing"] = _get(start, "min_spacing", float, prefix="start.")
+    if "reach" in start:
+        kw["start_reach"] = _get(start, "reach", float, prefix="start.")
     kw["start_centre"] = _vector(start, "centre", "start.", (0.0,) * dim)
     if "rendezvous" in data:
         rv = data["rendezvous"]

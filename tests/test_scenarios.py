@@ -10,7 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from control.fleet import NSBFleetController
+from control.interface import Obstacles, Rendezvous, TaskKind
 from control.metrics import ROBOT_DIAMETER
+from control.params import NSBParams
 from flocklab import scenario as scen
 
 SEEDS = range(20)
@@ -37,14 +40,21 @@ def test_paper_7_flocks_over_20_seeds(vehicle: str) -> None:
                          f"E/d^2 median {np.median(energies):.4f}"
 
 
-LOCKED_GROUP = pytest.mark.xfail(
-    strict=True,
-    reason="NSB law: 4 robots start as a rigid group 0.8 m from the rendez-vous point; each has two "
-    "lattice tasks, which in the plane leave the rendez-vous task no freedom, so the group never moves "
-    "(still 2 components at 300 s). Reported to the lead.",
-)
-LARGE = [pytest.param(name, seed, marks=[LOCKED_GROUP] if (name, seed) == ("paper-30", 18) else [])
-         for name in ("paper-30", "lattice-50-2d") for seed in SEEDS]
+def test_an_isolated_rigid_group_is_an_equilibrium_of_the_paper_law() -> None:
+    # Why paper-30 starts connected: in the plane, a robot with two neighbours in range gets two
+    # lattice tasks, which use both degrees of freedom and leave the rendez-vous task nothing. A
+    # rhombus of four robots at the lattice scale, out of everyone else's range, therefore stays
+    # where it is however far the rendez-vous point (with a uniform random start, paper-30 seed 18
+    # draws such a group 0.8 m from it and ends with 2 components).
+    d = 0.25
+    group = np.array([[0.0, 0.0], [d, 0.0], [d / 2, d * np.sqrt(3) / 2], [d / 2, -d * np.sqrt(3) / 2]]) + 1.0
+    out = NSBFleetController(NSBParams(d=d, r=0.30)).step(
+        group, np.zeros_like(group), 0.0, Rendezvous(np.zeros(2)), Obstacles.none(2))
+    assert np.abs(out.velocity).max() < 1e-12
+    assert (out.tasks == TaskKind.LATTICE).all()
+
+
+LARGE = [(name, seed) for name in ("paper-30", "lattice-50-2d") for seed in SEEDS]
 
 
 @pytest.mark.slow

@@ -110,6 +110,7 @@ def test_bad_options_exit_2_naming_the_option(argv: list[str], named: str, capsy
         (("position = [0.0, 0.0]", "position = [0.0]"), "rendezvous.position"),
         (("steps = 600", "steps = [1"), "TOML"),
         (("side = 0.7 ", "side = 0.1 "), "start.side"),
+        (("# reach = 0.27 ", "reach = 0.5 "), "start.reach"),
     ],
 )
 def test_bad_scenario_files_exit_2_naming_file_and_field(

@@ -7,6 +7,7 @@ import pytest
 
 from control.errors import ConfigError
 from control.interface import ControlOutput, Obstacles, Rendezvous
+from control.metrics import components
 from control.noise import MeasurementNoise, Sensor, ball_samples
 from control.olfati import OlfatiParams, OlfatiSaberController
 from control.simulator import SimClock, World, random_headings, random_start, run, simulate
@@ -131,3 +132,20 @@ def test_run_rejects_bad_shapes() -> None:
     with pytest.raises(ConfigError, match="World.dt"):
         World(dt=-1.0)
     assert Obstacles.none(2).positions.shape == (0, 2)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_connected_random_start_is_connected_and_spaced(dim: int) -> None:
+    for seed in range(5):
+        start = random_start(40, dim, 1.5, 0.08, seed, reach=0.27)
+        gaps = np.linalg.norm(start[:, None] - start[None], axis=-1)[np.triu_indices(40, 1)]
+        assert gaps.min() >= 0.08
+        assert components(start, 0.27)[0] == 1
+        assert (np.abs(start) <= 0.75).all()
+    # the same seed without reach: the uniform start (typically several components at this density)
+    assert not np.array_equal(random_start(40, dim, 1.5, 0.08, 0), random_start(40, dim, 1.5, 0.08, 0, reach=0.27))
+
+
+def test_a_start_reach_below_the_spacing_is_refused() -> None:
+    with pytest.raises(ConfigError, match="reach"):
+        random_start(5, 2, 1.0, 0.08, 0, reach=0.05)
