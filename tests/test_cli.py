@@ -33,3 +33,17 @@ def test_module_entry_point_runs() -> None:
     )
     assert done.returncode == 0
     assert done.stdout.startswith("flocklab ")
+
+
+def test_a_closed_output_pipe_is_not_a_traceback() -> None:
+    # `flocklab sim ... --json | head -c 1`: the reader is gone before the JSON is written
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "flocklab", "sim", "paper-7", "--steps", "20", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    proc.stderr.close()
+    assert proc.wait(timeout=120) == 141
+    assert "Traceback" not in err
