@@ -23,6 +23,11 @@ with the ratio to the naive baseline measured in the same run. OpenCV runs on on
 ``--soak N``
     Render N ticks of moving robots and count identity swaps (a reported robot more than 1 cm
     from its own true position), robots seen by a camera but not reported, and the pose errors.
+``--robots N``, ``--no-speed``
+    Fleet of the memory run and the soak; skip the speed table.
+
+The issue's long runs: ``bench/vision.py --no-speed --memory-ticks 10000 --soak 10000 --robots 30``
+(about 25 minutes on an idle 2-core machine).
 """
 
 from __future__ import annotations
@@ -99,13 +104,12 @@ def speed_table(repeat: int, ticks: int) -> None:
         vis = truth.visible
         targets = np.concatenate([truth.body_px[vis], truth.heading_px[vis]])
         targets = targets + rng.normal(0, 2.0, targets.shape)
-        small = np.repeat([False, True], int(vis.sum()))
         base = median_ms(lambda: naive(image, markers), repeat)
         rows = [
             ("copy", median_ms(image.copy, repeat)),
             ("naive", base),
             ("detect full", median_ms(lambda: detect(image, table, full_cfg), repeat)),
-            ("detect windows", median_ms(lambda: detect(image, table, win_cfg, targets=targets, small=small), repeat)),
+            ("detect windows", median_ms(lambda: detect(image, table, win_cfg, targets=targets), repeat)),
         ]
         for name, ms in rows:
             print(f"{n:>6} {name:<16} {ms:9.3f} {ms / base:8.3f}")

@@ -115,9 +115,8 @@ def test_targets_give_the_same_blobs_as_the_whole_frame() -> None:
 def test_find_pass_positions_are_near_the_blobs() -> None:
     img = floor(np.random.default_rng(7))
     disc(img, (321.4, 222.8), 10.5, MARKERS.paint["green"])
-    cand, sides = find_candidates(img, TABLE, CFG)
-    assert cand.shape == (1, 2) and sides.shape == (1,)
-    assert 20 <= sides[0] <= 24
+    cand = find_candidates(img, TABLE, CFG)
+    assert cand.shape == (1, 2)
     assert np.hypot(*(cand[0] - (321.4, 222.8))) < 1.0
 
 

@@ -4,9 +4,10 @@ Frames come from the synthetic renderer (``vision.render``) through the two-came
 (``vision.rig``) with realistic degradations (noise, blur, lighting gradient, vignetting,
 white-balance drift, JPEG); every pose is compared with the truth the renderer records.
 
-Identity soak: the slow test runs 800 ticks (1 600 rendered frames) of 30 crowded robots and 800
-of 7 fast ones, within CI's budget; ``bench/vision.py --soak 10000`` renders and tracks the full
-10 000 ticks and prints its swap count.
+Identity soak: the slow test runs 1 500 ticks (3 000 rendered frames) of 30 crowded robots and
+1 500 of 7 fast ones, within CI's budget (about 2.5 minutes on an idle machine);
+``bench/vision.py --soak 10000`` renders and tracks the full 10 000 ticks and prints its swap
+count.
 """
 
 from __future__ import annotations
@@ -304,7 +305,7 @@ def test_track_generator_reads_sources_until_they_run_out(renderers: dict[int, R
 def test_no_identity_swaps_over_a_long_run(renderers: dict[int, Renderer], n: int, speed: float, separation: float) -> None:
     r = renderers[n]
     worlds = random_motion(n, ids=r.markers.ids, speed=speed, min_separation=separation, rng=100 + n)
-    score, tracker = run(r, worlds, 800, seed=n)
+    score, tracker = run(r, worlds, 1500, seed=n)
     assert score.swaps == 0
     assert score.unseen == 0
     assert score.pos_rms_mm <= 1.0 and score.pos_p99_mm <= 3.0 and score.head_rms_deg <= 0.5

@@ -13,9 +13,8 @@ pass per colour.
    for "saturated and bright enough to be any marker colour" (the lowest thresholds of the colour
    classes), one ``findContours``; bounding boxes of all contours at once (``reduceat``). Blobs
    touching the image border are dropped (a disc cut by the border has a biased centroid).
-2. **Refine**: a square patch of the full-resolution frame around each candidate
-   (``small_patch_px`` for small blobs, else ``patch_px``) is gathered into one wide mosaic (a
-   strided view, one copy), converted to HSV once and labelled once (``connectedComponents``).
+2. **Refine**: a ``patch_px`` square of the full-resolution frame around each candidate is
+   gathered into one wide mosaic (a strided view, one copy), converted to HSV once and labelled once (``connectedComponents``).
    In each patch the component under the target (else the one nearest it) is kept, unless it
    touches the patch's border (a cut-off disc, or a blob too large for a marker). Its centroid
    is intensity-weighted within its mask dilated by one pixel: the weight of a pixel is its
@@ -61,9 +60,6 @@ class DetectConfig:
         Downscaling factor of the find pass (1 = full resolution).
     patch_px:
         Side of the refine patch: must hold the largest disc plus the targets' uncertainty.
-    small_patch_px:
-        Side of the refine patch of small targets (heading discs), or None to use ``patch_px``
-        for every target: smaller patches mean fewer pixels to examine.
     min_area_px, max_area_px:
         Range of blob areas kept (full-resolution pixels).
     """
@@ -73,7 +69,6 @@ class DetectConfig:
     floor_chroma: float = 0.08
     downscale: int = 2
     patch_px: int = 32
-    small_patch_px: int | None = None
     min_area_px: float = 12.0
     max_area_px: float = 4000.0
 
@@ -86,14 +81,8 @@ class DetectConfig:
                 raise VisionError(f"detect config: {name} must lie in [0, 1), got {value!r}")
         if not isinstance(self.downscale, int) or self.downscale < 1:
             raise VisionError(f"detect config: downscale must be an integer >= 1, got {self.downscale!r}")
-        for name in ("patch_px", "small_patch_px"):
-            value = getattr(self, name)
-            if value is None and name == "small_patch_px":
-                continue
-            if not isinstance(value, int) or value < 8:
-                raise VisionError(f"detect config: {name} must be an integer >= 8, got {value!r}")
-        if self.small_patch_px is not None and self.small_patch_px > self.patch_px:
-            raise VisionError("detect config: small_patch_px must not exceed patch_px")
+        if not isinstance(self.patch_px, int) or self.patch_px < 8:
+            raise VisionError(f"detect config: patch_px must be an integer >= 8, got {self.patch_px!r}")
         if not 0 < self.min_area_px < self.max_area_px:
             raise VisionError("detect config: need 0 < min_area_px < max_area_px")
 
@@ -208,9 +197,7 @@ class ColourTable:
         return np.where(ok.any(axis=1), best, -1).astype(np.int64)
 
 
-def find_candidates(
-    image: np.ndarray, table: ColourTable, config: DetectConfig
-) -> tuple[np.ndarray, np.ndarray]:
+def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
     """Positions of the "any marker colour" blobs of a frame (the find pass).
 
     Parameters
@@ -224,12 +211,8 @@ def find_candidates(
 
     Returns
     -------
-    centres:
-        ``(K, 2)`` centres of the blobs' bounding boxes (full-resolution pixels), for the blobs
-        whose box is neither too small nor too large for a marker disc and does not touch the
-        image border.
-    sides:
-        ``(K,)`` the longer side of each box (full-resolution pixels).
+    ``(K, 2)`` centres of the blobs' bounding boxes (full-resolution pixels), for the blobs whose
+    box is neither too small nor too large for a marker disc and does not touch the image border.
     """
     s = config.downscale
     h, w = image.shape[:2]
@@ -238,7 +221,7 @@ def find_candidates(
     mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
-        return np.empty((0, 2)), np.empty(0)
+        return np.empty((0, 2))
     lengths = np.fromiter((len(c) for c in contours), dtype=np.int64, count=len(contours))
     points = np.concatenate(contours).reshape(-1, 2)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
@@ -256,20 +239,10 @@ def find_candidates(
     )
     centre = (lo[keep] + hi[keep]) / 2.0
     # Centre of a downscaled pixel i covers full-resolution pixels s*i .. s*i + s - 1.
-    return centre * s + (s - 1) / 2.0, size[keep].max(axis=1).astype(np.float64)
+    return centre * s + (s - 1) / 2.0
 
 
-_ARRAY_FIELDS = ("uv", "area", "colour", "hue_deg", "sat", "val", "roundness", "fill")
-
-
-def refine(
-    image: np.ndarray,
-    targets: np.ndarray,
-    table: ColourTable,
-    config: DetectConfig,
-    *,
-    small: np.ndarray | None = None,
-) -> Blobs:
+def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig) -> Blobs:
     """Sub-pixel blobs at target positions (the refine and classify passes).
 
     Parameters
@@ -283,9 +256,6 @@ def refine(
         The colour classes.
     config:
         Detection settings.
-    small:
-        ``(K,) bool``: targets of small blobs (heading discs), examined in patches of
-        ``config.small_patch_px`` when it is set.
 
     Returns
     -------
@@ -293,22 +263,8 @@ def refine(
     targets) removed.
     """
     targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
-    if small is None or config.small_patch_px is None:
-        return _refine_patches(image, targets, table, config, config.patch_px)
-    small = np.asarray(small, dtype=bool).reshape(-1)
-    big = _refine_patches(image, targets[~small], table, config, config.patch_px)
-    little = _refine_patches(image, targets[small], table, config, config.small_patch_px)
-    if len(big) == 0 or len(little) == 0:
-        return big if len(little) == 0 else little
-    d = np.hypot(little.uv[:, None, 0] - big.uv[None, :, 0], little.uv[:, None, 1] - big.uv[None, :, 1])
-    new = ~(d < 1.0).any(axis=1)
-    keep = little.take(new)
-    return Blobs(*(np.concatenate([getattr(big, f), getattr(keep, f)]) for f in _ARRAY_FIELDS), table.names)
-
-
-def _refine_patches(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig, p: int) -> Blobs:
-    """:func:`refine` with one patch size ``p`` (pixels) for every target."""
     targets = targets[np.all(np.isfinite(targets), axis=1)]
+    p = config.patch_px
     h, w = image.shape[:2]
     if targets.shape[0] == 0 or h < p or w < p:
         return Blobs(colour_names=table.names)
@@ -418,7 +374,6 @@ def detect(
     config: DetectConfig | None = None,
     *,
     targets: np.ndarray | None = None,
-    small: np.ndarray | None = None,
 ) -> Blobs:
     """Every marker-coloured blob of a frame, with sub-pixel centroids and colour classes.
 
@@ -433,8 +388,6 @@ def detect(
     targets:
         ``(K, 2)`` pixel positions where blobs are expected (e.g. the tracker's predicted disc
         positions): only patches around them are examined, the find pass is skipped.
-    small:
-        With ``targets``: ``(K,) bool``, the targets of small discs (see :func:`refine`).
 
     Returns
     -------
@@ -444,8 +397,5 @@ def detect(
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise VisionError(f"detect: expected an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
-    if targets is None:
-        cand, sides = find_candidates(image, table, cfg)
-        small = None if cfg.small_patch_px is None else sides + 8 <= cfg.small_patch_px
-        return refine(image, cand, table, cfg, small=small)
-    return refine(image, targets, table, cfg, small=small)
+    cand = find_candidates(image, table, cfg) if targets is None else np.asarray(targets, np.float64)
+    return refine(image, cand, table, cfg)

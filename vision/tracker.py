@@ -96,8 +96,8 @@ class CameraTick:
     full_frame: bool
 
 
-def _disc_px(cameras: Sequence[CameraModel], markers: MarkerConfig) -> tuple[float, float]:
-    """Largest diameters (pixels) of the body and heading discs anywhere on the cameras' images."""
+def _body_px(cameras: Sequence[CameraModel], markers: MarkerConfig) -> float:
+    """Largest diameter (pixels) of a body disc anywhere on the cameras' images."""
     finest = np.inf
     for cam in cameras:
         w, h = cam.image_size
@@ -109,7 +109,7 @@ def _disc_px(cameras: Sequence[CameraModel], markers: MarkerConfig) -> tuple[flo
             finest = min(finest, float(fp.min()))
     if not np.isfinite(finest):
         raise VisionError("tracker: the cameras do not see the marker plane")
-    return markers.body_diameter_m / finest, markers.heading_diameter_m / finest
+    return markers.body_diameter_m / finest
 
 
 def _patch(disc_px: float, margin_px: float) -> int:
@@ -128,7 +128,7 @@ class Tracker:
         The marker configuration (robots, colours, disc sizes, height).
     config:
         Pipeline settings; defaults when None. The refine patch sizes are derived from the disc
-        sizes in pixels (the given ``detect.patch_px`` and ``small_patch_px`` are replaced).
+        size in pixels (the given ``detect.patch_px`` is replaced).
 
     Attributes
     ----------
@@ -152,10 +152,11 @@ class Tracker:
         self.names = tuple(c.name or f"cam{i}" for i, c in enumerate(self.cameras))
         self.markers = markers
         cfg = config if config is not None else TrackerConfig()
-        body_px, head_px = _disc_px(self.cameras, markers)
-        m = cfg.window_margin_px
-        self.find_config = replace(cfg.detect, patch_px=_patch(body_px, 4.0), small_patch_px=_patch(head_px, 4.0))
-        self.window_config = replace(cfg.detect, patch_px=_patch(body_px, m), small_patch_px=_patch(head_px, m))
+        body_px = _body_px(self.cameras, markers)
+        # One patch size for every disc: a second, smaller mosaic for the heading discs costs
+        # more in fixed overhead than its fewer pixels save (measured with bench/vision.py).
+        self.find_config = replace(cfg.detect, patch_px=_patch(body_px, 4.0))
+        self.window_config = replace(cfg.detect, patch_px=_patch(body_px, cfg.window_margin_px))
         self.config = cfg
         self.table = ColourTable(markers.colours)
         self.identifier = Identifier(markers, cfg.identify)
@@ -267,8 +268,8 @@ class Tracker:
         """
         plane = self.planes[c]
         if not full:
-            targets, small, expected = self._predicted_pixels(c, frame.timestamp)
-            blobs = detect(frame.image, self.table, self.window_config, targets=targets, small=small)
+            targets, expected = self._predicted_pixels(c, frame.timestamp)
+            blobs = detect(frame.image, self.table, self.window_config, targets=targets)
             found = self.identifier.identify(blobs, plane)
             if np.isin(expected, found.ids).all():
                 return blobs, found, False
@@ -282,19 +283,19 @@ class Tracker:
         good = np.isfinite(err) & np.all(np.isfinite(xy), axis=1)
         return Measurements(frame.timestamp, found.ids[good], xy[good], theta[good], err[good])
 
-    def _predicted_pixels(self, c: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _predicted_pixels(self, c: int, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Predicted disc pixels of the tracked robots in camera ``c`` at time ``t``.
 
         Returns
         -------
-        ``(targets (K, 2), small (K,) bool, expected ids)``: the body and heading disc pixels
-        that fall inside the image (``small`` marks the heading discs), and the ids of the robots
-        camera ``c`` saw at the previous tick whose discs are predicted well inside it.
+        ``(targets (K, 2), expected ids)``: the body and heading disc pixels that fall inside the
+        image, and the ids of the robots camera ``c`` saw at the previous tick whose discs are
+        predicted well inside it.
         """
         tr = self.tracks
         rows = np.flatnonzero(tr.alive)
         if rows.size == 0:
-            return np.empty((0, 2)), np.empty(0, bool), np.empty(0, np.int64)
+            return np.empty((0, 2)), np.empty(0, np.int64)
         xy, theta = tr.predict(t)
         h = self.markers.height_m
         d = self.markers.heading_offset_m
@@ -315,8 +316,7 @@ class Tracker:
         well = within(margin)
         saw = (tr.cameras_last[rows] >> c) & 1 == 1
         expected = tr.ids[rows][saw & well[: rows.size] & well[rows.size :]]
-        small = np.repeat([False, True], rows.size)
-        return uv[near], small[near], expected
+        return uv[near], expected
 
     # ------------------------------------------------------------------ streams
 

@@ -27,8 +27,6 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
-
 import numpy as np
 
 from calibration.camera import CameraModel
@@ -45,6 +43,7 @@ from vision.poses import PoseSet
 from vision.render import Renderer
 from vision.rig import synthetic_rig
 from vision.sources import (
+    FrameSource,
     ImageFolderSource,
     OpenCVDeviceSource,
     ReplaySource,
@@ -128,7 +127,7 @@ def _cameras(paths: Sequence[Path]) -> list[CameraModel]:
     return cams
 
 
-def _open(args: argparse.Namespace) -> tuple[list[CameraModel], MarkerConfig, list[Any], int | None]:
+def _open(args: argparse.Namespace) -> tuple[list[CameraModel], MarkerConfig, list[FrameSource], int | None]:
     """Cameras, markers, one frame source per camera and the tick limit for the options."""
     src = args.source
     if src == ["synthetic"]:
@@ -158,7 +157,7 @@ def _open(args: argparse.Namespace) -> tuple[list[CameraModel], MarkerConfig, li
     if len(src) != len(cams):
         raise CliError(f"--source: {len(src)} sources for {len(cams)} calibration files (--calib)")
     markers = _markers(args, None)
-    sources = []
+    sources: list[FrameSource] = []
     try:
         for cam, item in zip(cams, src, strict=True):
             path = Path(item)
