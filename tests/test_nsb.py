@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from control.nsb import compose, null_space_projector, pinv
@@ -31,9 +31,17 @@ def unit_rows(draw, max_rows=3):
 
 @settings(max_examples=100, deadline=None)
 @given(unit_rows())
+@example(np.array([[1.0, 0.0], [1.0, 1.19e-7]]))  # found by CI: nearly collinear rows
 def test_projector_laws_hold_for_any_stack(j):
     n = null_space_projector(j, TOL)
-    np.testing.assert_allclose(j @ n, 0.0, atol=1e-12)
+    # Singularity-robust: directions whose singular value is <= TOL count as no constraint, so
+    # J N = 0 holds exactly for the rank-truncated J, and J N itself is bounded by TOL (rows such
+    # as (1, 0) and (1, 1e-7) are one constraint, not two).
+    u, sv, vt = np.linalg.svd(j)
+    k = int(np.sum(sv > TOL))
+    j_kept = (u[:, :k] * sv[:k]) @ vt[:k]
+    np.testing.assert_allclose(j_kept @ n, 0.0, atol=1e-12)
+    assert np.linalg.norm(j @ n, 2) <= TOL
     np.testing.assert_allclose(n @ n, n, atol=1e-12)
     np.testing.assert_allclose(n, n.T, atol=1e-12)
     rank = np.linalg.matrix_rank(j, tol=TOL)
