@@ -266,17 +266,20 @@ def run_intrinsics(args: argparse.Namespace) -> int:
         code = 1 if live else 2
         raise CliError(str(exc), code) from None
     name = args.name or Path(args.output).stem
-    try:
-        save_camera(args.output, result.camera_model(name), result.meta())
-    except OSError as exc:
-        raise CliError(f"-o {args.output}: cannot write: {exc.strerror or exc}") from None
+    _save(args.output, result.camera_model(name), result.meta())
     if args.json:
-        summary = result.summary()
-        summary["output"] = args.output
-        _print_json(summary)
+        _print_json({**result.summary(), "output": args.output})
     else:
         _print_intrinsics(result, args.output)
     return 0
+
+
+def _save(output: str, camera: CameraModel, meta: CalibrationMeta) -> None:
+    """Write a calibration file for ``-o``; an unwritable path is the operator's to fix."""
+    try:
+        save_camera(output, camera, meta)
+    except OSError as exc:
+        raise CliError(f"-o {output}: cannot write: {exc.strerror or exc}") from None
 
 
 def _print_intrinsics(r: IntrinsicsResult, output: str) -> None:
@@ -333,14 +336,9 @@ def run_extrinsics(args: argparse.Namespace) -> int:
     new_meta = dataclasses.replace(meta, extrinsics_board=spec, extrinsics_rms_px=result.rms_px,
                                    floor_errors_m=tuple(float(e) for e in result.held_out_errors_m))
     camera = dataclasses.replace(result.camera, name=model.name) if model.name else result.camera
-    try:
-        save_camera(args.output, camera, new_meta)
-    except OSError as exc:
-        raise CliError(f"-o {args.output}: cannot write: {exc.strerror or exc}") from None
+    _save(args.output, camera, new_meta)
     if args.json:
-        summary = result.summary()
-        summary["output"] = args.output
-        _print_json(summary)
+        _print_json({**result.summary(), "output": args.output})
     else:
         _print_extrinsics(result, args.output)
     return 0
@@ -379,10 +377,7 @@ def run_stereo(args: argparse.Namespace) -> int:
     if args.output:
         posed = result.camera1_in_camera0_frame(cam1)
         notes = f"pose relative to camera {cam0.name or args.calibration0} (world frame = its camera frame)"
-        try:
-            save_camera(args.output, posed, dataclasses.replace(meta1, notes=notes))
-        except OSError as exc:
-            raise CliError(f"-o {args.output}: cannot write: {exc.strerror or exc}") from None
+        _save(args.output, posed, dataclasses.replace(meta1, notes=notes))
     summary = result.summary()
     summary["skipped"] = skipped
     if args.json:
