@@ -53,8 +53,10 @@ class _Line:
     text: str
 
 
-def _strip_comment(text: str, number: int) -> str:
-    """``text`` without a trailing ``# comment``; quotes are respected."""
+def _unquoted(text: str) -> tuple[list[tuple[int, str]], bool]:
+    """The characters of ``text`` outside quoted strings, with their index, and whether every
+    quoted string was closed (``\\`` escapes only inside double quotes)."""
+    chars: list[tuple[int, str]] = []
     quote = ""
     i = 0
     while i < len(text):
@@ -66,10 +68,19 @@ def _strip_comment(text: str, number: int) -> str:
                 quote = ""
         elif ch in "\"'":
             quote = ch
-        elif ch == "#" and (i == 0 or text[i - 1] in " \t"):
-            return text[:i].rstrip()
+        else:
+            chars.append((i, ch))
         i += 1
-    if quote:
+    return chars, not quote
+
+
+def _strip_comment(text: str, number: int) -> str:
+    """``text`` without a trailing ``# comment``; quotes are respected."""
+    chars, closed = _unquoted(text)
+    for i, ch in chars:
+        if ch == "#" and (i == 0 or text[i - 1] in " \t"):
+            return text[:i].rstrip()
+    if not closed:
         raise YamlSubsetError(number, "unterminated quoted string")
     return text.rstrip()
 
@@ -101,22 +112,8 @@ def _lines(text: str) -> list[_Line]:
 
 
 def _bracket_depth(text: str) -> int:
-    depth, quote, i = 0, "", 0
-    while i < len(text):
-        ch = text[i]
-        if quote:
-            if ch == "\\" and quote == '"':
-                i += 1
-            elif ch == quote:
-                quote = ""
-        elif ch in "\"'":
-            quote = ch
-        elif ch == "[":
-            depth += 1
-        elif ch == "]":
-            depth -= 1
-        i += 1
-    return depth
+    chars, _ = _unquoted(text)
+    return sum((ch == "[") - (ch == "]") for _, ch in chars)
 
 
 def _join_flow(lines: list[_Line]) -> list[_Line]:
