@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from calibration.errors import CalibrationError
+from calibration.meta import BoardSpec
 
 BoardKind = Literal["chessboard", "circles", "acircles", "charuco"]
 BOARD_KINDS: tuple[str, ...] = ("chessboard", "circles", "acircles", "charuco")
@@ -181,6 +182,14 @@ class Board:
             if self.legacy:
                 text += " (legacy layout)"
         return text
+
+    def spec(self) -> BoardSpec:
+        """What a calibration file records of this board (:class:`~calibration.meta.BoardSpec`)."""
+        charuco = self.kind == "charuco"
+        return BoardSpec(
+            self.kind, self.pattern_size, self.spacing,
+            self.marker if charuco else None, self.dictionary if charuco else "",
+        )
 
 
 def board_from_options(

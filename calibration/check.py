@@ -23,7 +23,7 @@ from calibration.camera import CameraModel
 from calibration.detect import detect
 from calibration.errors import PatternNotFound
 from calibration.extrinsics import detect_markers, fit_pose, floor_errors, overlap_agreement, refine_marker_corners
-from calibration.markers import FloorMarkers
+from calibration.fiducials import FloorSurvey
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,7 @@ def check_board(camera: CameraModel, image: np.ndarray, board: Board, *, name: s
     return Residuals(name, err, np.empty(0))
 
 
-def check_markers(camera: CameraModel, image: np.ndarray, survey: FloorMarkers, *, name: str = "image") -> Residuals:
+def check_markers(camera: CameraModel, image: np.ndarray, survey: FloorSurvey, *, name: str = "image") -> Residuals:
     """Residuals of the surveyed marker corners under ``camera``'s pose, and their floor errors."""
     found = detect_markers(image, survey, name=name)
     if found.ids.size == 0:
@@ -98,7 +98,7 @@ def check_overlap_markers(
     image0: np.ndarray,
     camera1: CameraModel,
     image1: np.ndarray,
-    survey: FloorMarkers,
+    survey: FloorSurvey,
     *,
     names: tuple[str, str] = ("image0", "image1"),
 ) -> Agreement:

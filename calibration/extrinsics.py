@@ -2,7 +2,7 @@
 
 Two kinds of fiducials lie on the floor (Z = 0):
 
-- ArUco markers at surveyed centres (:mod:`calibration.markers`): every detected corner whose
+- ArUco markers at surveyed centres (:mod:`calibration.fiducials`): every detected corner whose
   marker is in the survey is a world point;
 - a ChArUco board at a surveyed pose (:func:`calibration.boards.floor_board_pose`): its corners
   are identified by id, so its orientation is never ambiguous.
@@ -26,7 +26,8 @@ from calibration.boards import Board
 from calibration.camera import CameraModel
 from calibration.detect import detect, to_grey
 from calibration.errors import CalibrationError, PatternNotFound
-from calibration.markers import FloorMarkers
+from calibration.fiducials import FloorSurvey
+from calibration.meta import BoardSpec, CalibrationMeta
 
 #: Folds of the board's corners for held-out errors.
 BOARD_FOLDS = 5
@@ -41,7 +42,7 @@ class MarkerDetections:
     corners: np.ndarray
 
 
-def detect_markers(image: np.ndarray, survey: FloorMarkers, *, name: str = "image") -> MarkerDetections:
+def detect_markers(image: np.ndarray, survey: FloorSurvey, *, name: str = "image") -> MarkerDetections:
     """Find the survey's markers in ``image`` (sub-pixel corners); markers not in the survey are
     dropped. Empty arrays, shaped ``(0,)`` and ``(0, 4, 2)``, when none is found."""
     grey = to_grey(image, name)
@@ -162,6 +163,13 @@ class ExtrinsicsResult:
     held_out_errors_m: np.ndarray
     held_out_groups: np.ndarray
     warnings: tuple[str, ...]
+
+    def meta(self, previous: CalibrationMeta, target: BoardSpec) -> CalibrationMeta:
+        """``previous`` (the intrinsic calibration's record) with this pose fit's record added:
+        the ``target`` the pose was fitted on (:meth:`FloorSurvey.spec`, :meth:`Board.spec`),
+        its reprojection RMS and the held-out floor errors."""
+        return replace(previous, extrinsics_board=target, extrinsics_rms_px=self.rms_px,
+                       floor_errors_m=tuple(float(e) for e in self.held_out_errors_m))
 
     def summary(self) -> dict[str, object]:
         """JSON-ready summary (the CLI's ``--json``)."""
@@ -303,7 +311,7 @@ def _pose_with_hold_out(
 def pose_from_markers(
     camera: CameraModel,
     image: np.ndarray,
-    survey: FloorMarkers,
+    survey: FloorSurvey,
     *,
     hold_out: tuple[int, ...] | None = None,
     name: str = "image",

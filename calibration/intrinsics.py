@@ -26,7 +26,7 @@ from calibration.boards import Board
 from calibration.camera import CameraModel
 from calibration.detect import Detection, read_image
 from calibration.errors import CalibrationError
-from calibration.files import BoardSpec, CalibrationMeta
+from calibration.meta import CalibrationMeta
 from calibration.views import ProgressCallback, detect_all, image_files
 
 #: Fewest points a view keeps after outlier points are dropped.
@@ -209,13 +209,8 @@ class IntrinsicsResult:
 
     def meta(self) -> CalibrationMeta:
         """What a calibration file records about this calibration."""
-        b = self.board
         return CalibrationMeta(
-            board=BoardSpec(
-                b.kind, b.pattern_size, b.spacing,
-                b.marker if b.kind == "charuco" else None,
-                b.dictionary if b.kind == "charuco" else "",
-            ),
+            board=self.board.spec(),
             flags=self.options.names(),
             rms_px=self.rms_px,
             per_view_errors_px=tuple(float(e) for e in self.per_view_errors_px),

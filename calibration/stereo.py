@@ -11,7 +11,7 @@ The transform maps camera-0 coordinates to camera-1 coordinates: ``X1 = R X0 + T
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from os import PathLike
 from pathlib import Path
 
@@ -22,6 +22,7 @@ from calibration.boards import Board
 from calibration.camera import CameraModel
 from calibration.detect import Detection, detect, read_image
 from calibration.errors import CalibrationError, PatternNotFound
+from calibration.meta import CalibrationMeta
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,11 @@ class StereoResult:
     def camera1_in_camera0_frame(self, camera1: CameraModel) -> CameraModel:
         """``camera1`` with its pose in the world frame of camera 0 (camera 0 at the origin)."""
         return camera1.with_pose(cv2.Rodrigues(self.R)[0].ravel(), self.T)
+
+    def camera1_meta(self, meta1: CalibrationMeta, camera0: str) -> CalibrationMeta:
+        """Camera 1's record ``meta1`` with a note that its pose is relative to ``camera0`` (a
+        name or file), whose camera frame is then the world frame."""
+        return replace(meta1, notes=f"pose relative to camera {camera0} (world frame = its camera frame)")
 
     def summary(self) -> dict[str, object]:
         """JSON-ready summary."""

@@ -22,7 +22,7 @@ import numpy as np
 from calibration.boards import Board
 from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
-from calibration.markers import FloorMarker, FloorMarkers
+from calibration.fiducials import FloorMarker, FloorSurvey
 
 
 # ------------------------------------------------------------------------------ camera rays
@@ -119,7 +119,7 @@ def board_texture(board: Board, texel: float | None = None) -> tuple[np.ndarray,
 
 
 def floor_texture(
-    survey: FloorMarkers, *, texel: float = 0.0005, margin: float = 0.05
+    survey: FloorSurvey, *, texel: float = 0.0005, margin: float = 0.05
 ) -> tuple[np.ndarray, np.ndarray]:
     """The floor with its ArUco markers, seen from above with world +Y up the page.
 
@@ -281,7 +281,7 @@ def _board_texture_cached(board: Board, texel: float | None) -> tuple[np.ndarray
     return board_texture(board, texel)
 
 
-def render_floor(survey: FloorMarkers, camera: CameraModel, *, texel: float = 0.0005, **kwargs: Any) -> np.ndarray:
+def render_floor(survey: FloorSurvey, camera: CameraModel, *, texel: float = 0.0005, **kwargs: Any) -> np.ndarray:
     """Render the floor (Z = 0) with the surveyed markers through ``camera`` (with its pose)."""
     texture, affine = floor_texture(survey, texel=texel)
     kwargs.setdefault("background", 150.0)
@@ -378,7 +378,7 @@ def marker_grid(
     *,
     dictionary: str = "DICT_4X4_50",
     first_id: int = 0,
-) -> FloorMarkers:
+) -> FloorSurvey:
     """A survey of markers of side ``size`` on a grid ``step`` apart over a floor area (metres)."""
     xs = np.arange(x_range[0], x_range[1] + 1e-9, step)
     ys = np.arange(y_range[0], y_range[1] + 1e-9, step)
@@ -386,4 +386,4 @@ def marker_grid(
         FloorMarker(first_id + k, float(x), float(y), float(size))
         for k, (y, x) in enumerate((y, x) for y in ys for x in xs)
     ]
-    return FloorMarkers(dictionary, tuple(markers))
+    return FloorSurvey(dictionary, tuple(markers))

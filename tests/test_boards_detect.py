@@ -17,7 +17,7 @@ from calibration.boards import Board, board_from_options, floor_board_pose
 from calibration.camera import CameraModel
 from calibration.detect import detect, draw_detection, read_image
 from calibration.errors import CalibrationError, CalibrationFileError, PatternNotFound
-from calibration.markers import FloorMarker, FloorMarkers, load_markers, save_markers
+from calibration.fiducials import FloorMarker, FloorSurvey, load_survey, save_survey
 
 SIZE = (800, 600)
 K = np.array([[700.0, 0.0, 402.0], [0.0, 701.0, 297.0], [0.0, 0.0, 1.0]])
@@ -225,10 +225,10 @@ def test_marker_corners_in_aruco_order_seen_from_above() -> None:
 
 
 def test_survey_file_round_trip_and_errors(tmp_path: Path) -> None:
-    survey = FloorMarkers("DICT_4X4_50", (FloorMarker(1, 0.1, 0.2, 0.08), FloorMarker(7, 1.5, 0.25, 0.1, 0.3)))
+    survey = FloorSurvey("DICT_4X4_50", (FloorMarker(1, 0.1, 0.2, 0.08), FloorMarker(7, 1.5, 0.25, 0.1, 0.3)))
     path = tmp_path / "survey.toml"
-    save_markers(path, survey)
-    back = load_markers(path)
+    save_survey(path, survey)
+    back = load_survey(path)
     assert back.dictionary == survey.dictionary
     for a, b in zip(back.markers, survey.markers, strict=True):
         assert a.id == b.id
@@ -236,17 +236,17 @@ def test_survey_file_round_trip_and_errors(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('size_mm = 100\n[[marker]]\nid = 2\nx_mm = 10\n')
     with pytest.raises(CalibrationFileError) as exc:
-        load_markers(bad)
+        load_survey(bad)
     assert exc.value.field == "marker[0].y_mm" and "bad.toml" in str(exc.value)
     bad.write_text('dictionary = "DICT_9X9"\n[[marker]]\nid = 2\nx_mm = 1\ny_mm = 1\nsize_mm = 5\n')
     with pytest.raises(CalibrationFileError, match="dictionary"):
-        load_markers(bad)
+        load_survey(bad)
     bad.write_text('[[marker]]\nid = 2\nx_mm = 1\ny_mm = 1\nsize_mm = 5\n[[marker]]\nid = 2\nx_mm = 3\ny_mm = 1\nsize_mm = 5\n')
     with pytest.raises(CalibrationFileError, match="duplicate"):
-        load_markers(bad)
+        load_survey(bad)
     bad.write_text("not toml [")
     with pytest.raises(CalibrationFileError, match="TOML"):
-        load_markers(bad)
+        load_survey(bad)
 
 
 def test_charuco_texture_corners_lie_where_the_board_says() -> None:

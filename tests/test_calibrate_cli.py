@@ -14,9 +14,10 @@ import pytest
 from calibration import synthetic as syn
 from calibration.boards import Board, floor_board_pose
 from calibration.camera import CameraModel, look_at
+from calibration.colour_regions import CircleRegion, save_regions
 from calibration.colours import load_colours
 from calibration.files import load_camera, load_camera_with_meta, save_camera
-from calibration.markers import save_markers
+from calibration.fiducials import save_survey
 from flocklab.cli import main
 
 SIZE = (640, 480)
@@ -44,7 +45,7 @@ def scene(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         img = syn.render_floor(SURVEY, cam, texel=0.001, blur_sigma=0.6, noise_sigma=2.0, rng=1, supersample=2)
         cv2.imwrite(str(root / f"floor-{cam.name}.png"), img)
         save_camera(root / f"{cam.name}-lens.yaml", CameraModel(cam.K, cam.dist, SIZE, name=cam.name))
-    save_markers(root / "survey.toml", SURVEY)
+    save_survey(root / "survey.toml", SURVEY)
     return {"root": root, "views": views}
 
 
@@ -194,6 +195,21 @@ def test_colours_from_regions(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert main(["calibrate", "colours", str(tmp_path / "frame.png"), "--regions", str(regions),
                  "-o", str(tmp_path / "c.toml")]) == 2
     assert "regions.red" in capsys.readouterr().err
+    save_regions(regions, {n: [CircleRegion(float(c[0]), float(c[1]), 10.0)] for n, c in centres.items()})
+    unwritable = tmp_path / "no-such-dir" / "c.toml"
+    assert main(["calibrate", "colours", str(tmp_path / "frame.png"), "--regions", str(regions),
+                 "-o", str(unwritable)]) == 2
+    err = capsys.readouterr().err
+    assert "-o" in err and str(unwritable) in err and "cannot be written" in err
+
+
+def test_unwritable_output_names_the_option_and_file(scene: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = scene["root"]
+    out = tmp_path / "no-such-dir" / "posed.yaml"
+    assert main(["calibrate", "extrinsics", str(root / "cam0-lens.yaml"), str(root / "floor-cam0.png"),
+                 "--markers", str(root / "survey.toml"), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "-o" in err and str(out) in err and "cannot be written" in err
 
 
 def test_check_argument_errors(scene: dict, capsys: pytest.CaptureFixture[str]) -> None:

@@ -15,13 +15,12 @@ import calibration.camera
 from calibration.camera import CameraModel, look_at
 from calibration.errors import CalibrationError, CalibrationFileError
 from calibration.files import (
-    BoardSpec,
-    CalibrationMeta,
     format_camera,
     load_camera,
     load_camera_with_meta,
     save_camera,
 )
+from calibration.meta import BoardSpec, CalibrationMeta
 from calibration.yaml_subset import YamlSubsetError, parse
 
 W, H = 1024, 768

@@ -12,16 +12,14 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from calibration.colour_calibration import calibrate_colours
+from calibration.colour_regions import BoxRegion, CircleRegion
 from calibration.colours import (
-    BoxRegion,
-    CircleRegion,
     ColourClass,
-    calibrate_colours,
     format_colours,
     hue_difference,
     load_colours,
     parse_colour_table,
-    parse_region,
     save_colours,
 )
 from calibration.errors import CalibrationError, CalibrationFileError
@@ -222,19 +220,6 @@ def test_load_colours_errors_name_the_file_and_field(tmp_path: Path, text: str, 
 
 
 # ---------------------------------------------------------------------------- regions
-
-
-def test_regions_masks_and_parsing() -> None:
-    circle = CircleRegion(10.0, 5.0, 2.0)
-    mask = circle.mask((20, 30))
-    assert mask.sum() == 13 and mask[5, 10] and mask[5, 12] and not mask[6, 12]
-    box = BoxRegion(-2, 3, 5, 2)
-    assert box.mask((20, 30)).sum() == 3 * 2
-    assert parse_region("circle: 10.5, 5, 2") == CircleRegion(10.5, 5.0, 2.0)
-    assert parse_region("box:1,2,3,4") == BoxRegion(1, 2, 3, 4)
-    for bad in ("disc:1,2,3", "circle:1,2", "box:1,2,3,4.5", "circle:1,2,-3"):
-        with pytest.raises(CalibrationError, match="region"):
-            parse_region(bad)
 
 
 # ---------------------------------------------------------------------------- calibration

@@ -16,11 +16,9 @@ files and JSON output are in metres and pixels unless a key says ``_mm``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -30,13 +28,16 @@ import numpy as np
 from calibration.boards import BOARD_KINDS, Board, board_from_options, floor_board_pose
 from calibration.camera import CameraModel
 from calibration.check import check_board, check_markers, check_overlap_board, check_overlap_markers
-from calibration.colours import calibrate_colours, parse_region, save_colours
+from calibration.colour_calibration import calibrate_colours
+from calibration.colour_regions import Region, load_regions
+from calibration.colours import save_colours
 from calibration.detect import read_image
 from calibration.errors import CalibrationError, CalibrationFileError
 from calibration.extrinsics import ExtrinsicsResult, pose_from_board, pose_from_markers
-from calibration.files import BoardSpec, CalibrationMeta, load_camera_with_meta, save_camera
+from calibration.fiducials import FloorSurvey, load_survey
+from calibration.files import load_camera_with_meta, save_camera
 from calibration.intrinsics import IntrinsicsOptions, IntrinsicsResult, calibrate_images, calibrate_views
-from calibration.markers import FloorMarkers, load_markers
+from calibration.meta import CalibrationMeta
 from calibration.stereo import relative_pose_from_images
 from calibration.views import VIDEO_SUFFIXES, capture_views, detect_all, image_files
 from flocklab.cli import CliError
@@ -191,17 +192,11 @@ def _image(path: str) -> np.ndarray:
         raise CliError(str(exc)) from None
 
 
-def _survey(path: str) -> FloorMarkers:
+def _survey(path: str) -> FloorSurvey:
     try:
-        return load_markers(path)
+        return load_survey(path)
     except CalibrationError as exc:
         raise CliError(str(exc)) from None
-
-
-def _board_spec(board: Board) -> BoardSpec:
-    charuco = board.kind == "charuco"
-    return BoardSpec(board.kind, board.pattern_size, board.spacing,
-                     board.marker if charuco else None, board.dictionary if charuco else "")
 
 
 def _mm(x: float | None) -> str:
@@ -278,8 +273,8 @@ def _save(output: str, camera: CameraModel, meta: CalibrationMeta) -> None:
     """Write a calibration file for ``-o``; an unwritable path is the operator's to fix."""
     try:
         save_camera(output, camera, meta)
-    except OSError as exc:
-        raise CliError(f"-o {output}: cannot write: {exc.strerror or exc}") from None
+    except CalibrationError as exc:
+        raise CliError(f"-o: {exc}") from None
 
 
 def _print_intrinsics(r: IntrinsicsResult, output: str) -> None:
@@ -318,8 +313,7 @@ def run_extrinsics(args: argparse.Namespace) -> int:
         if args.markers is not None:
             survey = _survey(args.markers)
             result = pose_from_markers(model, image, survey, hold_out=hold_out, name=Path(args.image).name)
-            sizes = {m.size for m in survey.markers}
-            spec = BoardSpec("aruco", None, max(sizes), None, survey.dictionary)
+            target = survey.spec()
         else:
             board = _board(args)
             if board is None:
@@ -330,13 +324,10 @@ def run_extrinsics(args: argparse.Namespace) -> int:
                 raise CliError(f"--board-pose {args.board_pose!r}: expected X,Y,YAW (mm, mm, degrees)") from None
             pose = floor_board_pose(x / 1000.0, y / 1000.0, math.radians(yaw))
             result = pose_from_board(model, image, board, pose, name=Path(args.image).name)
-            spec = _board_spec(board)
+            target = board.spec()
     except CalibrationError as exc:
         raise CliError(str(exc)) from None
-    new_meta = dataclasses.replace(meta, extrinsics_board=spec, extrinsics_rms_px=result.rms_px,
-                                   floor_errors_m=tuple(float(e) for e in result.held_out_errors_m))
-    camera = dataclasses.replace(result.camera, name=model.name) if model.name else result.camera
-    _save(args.output, camera, new_meta)
+    _save(args.output, result.camera, result.meta(meta, target))
     if args.json:
         _print_json({**result.summary(), "output": args.output})
     else:
@@ -375,9 +366,8 @@ def run_stereo(args: argparse.Namespace) -> int:
     except CalibrationError as exc:
         raise CliError(str(exc)) from None
     if args.output:
-        posed = result.camera1_in_camera0_frame(cam1)
-        notes = f"pose relative to camera {cam0.name or args.calibration0} (world frame = its camera frame)"
-        _save(args.output, posed, dataclasses.replace(meta1, notes=notes))
+        _save(args.output, result.camera1_in_camera0_frame(cam1),
+              result.camera1_meta(meta1, cam0.name or args.calibration0))
     summary = result.summary()
     summary["skipped"] = skipped
     if args.json:
@@ -393,26 +383,11 @@ def run_stereo(args: argparse.Namespace) -> int:
 
 
 # -------------------------------------------------------------------------------------- colours
-def _regions(path: str) -> dict[str, list[Any]]:
+def _regions(path: str) -> dict[str, list[Region]]:
     try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise CliError(f"--regions {path}: cannot read: {exc.strerror or exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CliError(f"--regions {path}: not valid TOML: {exc}") from None
-    table = data.get("regions")
-    if not isinstance(table, dict) or not table:
-        raise CliError(f"{path}: field 'regions': missing or empty table")
-    out: dict[str, list[Any]] = {}
-    for name, items in table.items():
-        items = [items] if isinstance(items, str) else items
-        if not isinstance(items, list) or not all(isinstance(i, str) for i in items):
-            raise CliError(f"{path}: field 'regions.{name}': expected a list of 'circle:CX,CY,R' / 'box:X,Y,W,H'")
-        try:
-            out[name] = [parse_region(i) for i in items]
-        except CalibrationError as exc:
-            raise CliError(f"{path}: field 'regions.{name}': {exc}") from None
-    return out
+        return load_regions(path)
+    except CalibrationError as exc:
+        raise CliError(f"--regions: {exc}") from None
 
 
 def run_colours(args: argparse.Namespace) -> int:
@@ -427,17 +402,10 @@ def run_colours(args: argparse.Namespace) -> int:
         raise CliError(f"{args.regions}: {exc}") from None
     try:
         save_colours(args.output, result.classes, result.margins)
-    except OSError as exc:
-        raise CliError(f"-o {args.output}: cannot write: {exc.strerror or exc}") from None
+    except CalibrationError as exc:
+        raise CliError(f"-o: {exc}") from None
     if args.json:
-        _print_json({
-            "colours": {n: {"hue": c.hue_deg, "hue_tolerance": c.hue_tol_deg, "saturation_min": c.sat_min,
-                            "value_min": c.val_min, "pixels": result.pixels[n]} for n, c in result.classes.items()},
-            "margins": {f"{a}/{b}": m for (a, b), m in result.margins.items()},
-            "min_margin": None if not result.margins else result.min_margin,
-            "warnings": list(result.warnings),
-            "output": args.output,
-        })
+        _print_json({**result.summary(), "output": args.output})
     else:
         for n, c in result.classes.items():
             print(f"{n:12s} hue {c.hue_deg:6.1f} +- {c.hue_tol_deg:5.1f} deg  sat >= {c.sat_min:.2f}  "

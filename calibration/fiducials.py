@@ -21,7 +21,6 @@ bottom-left as printed.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -30,6 +29,8 @@ import cv2
 import numpy as np
 
 from calibration.errors import CalibrationError, CalibrationFileError
+from calibration.meta import BoardSpec
+from calibration.text_files import read_toml, write_text_atomic
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ class FloorMarker:
 
 
 @dataclass(frozen=True)
-class FloorMarkers:
+class FloorSurvey:
     """A survey of floor markers from one ArUco ``dictionary`` (a predefined name)."""
 
     dictionary: str
@@ -80,12 +81,17 @@ class FloorMarkers:
         """The OpenCV dictionary."""
         return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
 
-    def subset(self, ids: set[int] | frozenset[int]) -> FloorMarkers:
+    def spec(self) -> BoardSpec:
+        """What a calibration file records of this survey as a pose target: loose ``aruco``
+        markers, with the largest marker side as ``spacing_m``."""
+        return BoardSpec("aruco", None, max(m.size for m in self.markers), None, self.dictionary)
+
+    def subset(self, ids: set[int] | frozenset[int]) -> FloorSurvey:
         """The markers whose id is in ``ids``."""
-        return FloorMarkers(self.dictionary, tuple(m for m in self.markers if m.id in ids))
+        return FloorSurvey(self.dictionary, tuple(m for m in self.markers if m.id in ids))
 
 
-def load_markers(path: str | PathLike[str]) -> FloorMarkers:
+def load_survey(path: str | PathLike[str]) -> FloorSurvey:
     """Read a marker survey TOML file (see the module docstring).
 
     Raises
@@ -94,12 +100,7 @@ def load_markers(path: str | PathLike[str]) -> FloorMarkers:
         Naming the file and the field when the file cannot be read or a field is missing or wrong.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise CalibrationFileError(path, "", f"cannot read: {exc.strerror or exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise CalibrationFileError(path, "", f"not valid TOML: {exc}") from exc
+    data = read_toml(path)
     dictionary = data.get("dictionary", "DICT_4X4_50")
     if not isinstance(dictionary, str) or not hasattr(cv2.aruco, dictionary):
         raise CalibrationFileError(path, "dictionary", f"unknown ArUco dictionary {dictionary!r}")
@@ -143,13 +144,13 @@ def load_markers(path: str | PathLike[str]) -> FloorMarkers:
             )
         )
     try:
-        return FloorMarkers(dictionary, tuple(markers))
+        return FloorSurvey(dictionary, tuple(markers))
     except CalibrationError as exc:
         raise CalibrationFileError(path, "marker", str(exc)) from exc
 
 
-def save_markers(path: str | PathLike[str], survey: FloorMarkers) -> None:
-    """Write a marker survey TOML file that :func:`load_markers` reads back."""
+def save_survey(path: str | PathLike[str], survey: FloorSurvey) -> None:
+    """Write a marker survey TOML file that :func:`load_survey` reads back."""
     lines = [f'dictionary = "{survey.dictionary}"', ""]
     for m in survey.markers:
         lines += [
@@ -161,4 +162,4 @@ def save_markers(path: str | PathLike[str], survey: FloorMarkers) -> None:
             f"yaw_deg = {math.degrees(m.yaw):.6g}",
             "",
         ]
-    Path(path).write_text("\n".join(lines), encoding="utf-8")
+    write_text_atomic(path, "\n".join(lines))
