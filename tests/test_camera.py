@@ -153,9 +153,9 @@ def test_undistort_finds_the_preimage_inside_the_fold_for_any_lens(
 ) -> None:
     """For any realistic lens: a point inside the fold radius is recovered from its pixel."""
     cam = CameraModel(K, np.array([k1, k2, p1, p2, k3]), (W, H))
-    r = radius * min(cam._r_fold, 1.2)  # up to 50 degrees off axis
+    r = radius * min(cam.distortion.r_fold, 1.2)  # up to 50 degrees off axis
     xy = np.array([[r * np.cos(angle), r * np.sin(angle)]])
-    jacobian = cam._distort_jacobian(xy)[1][0]
+    jacobian = cam.distortion.jacobian(xy)[1][0]
     assume(np.linalg.det(jacobian) > 1e-3)  # tangential terms can still fold a sliver
     pixel = cam.distort_normalised(xy)
     np.testing.assert_allclose(cam.undistort_pixels(pixel), xy, rtol=0, atol=1e-9)
