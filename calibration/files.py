@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -173,6 +173,14 @@ def save_camera(path: str | os.PathLike[str], model: CameraModel, meta: Calibrat
 # ---------------------------------------------------------------------------------------- reading
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_finite_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
 class _Reader:
     """Typed access to a parsed file, every error naming the file and field."""
 
@@ -190,27 +198,22 @@ class _Reader:
             return None
         return node[name]
 
-    def integer(self, node: Mapping, name: str, prefix: str = "") -> int:
-        value = self.get(node, name, prefix)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(prefix + name, f"must be an integer, got {value!r}")
+    def checked(self, node: Mapping, name: str, prefix: str, required: bool, ok: Callable[[Any], bool], what: str) -> Any:
+        """The field ``prefix + name`` (``None`` when absent and not required), if ``ok`` accepts it."""
+        value = self.get(node, name, prefix, required=required)
+        if value is not None and not ok(value):
+            raise self.fail(prefix + name, f"must be {what}, got {value!r}")
         return value
+
+    def integer(self, node: Mapping, name: str, prefix: str = "") -> int:
+        return self.checked(node, name, prefix, True, _is_int, "an integer")
 
     def number(self, node: Mapping, name: str, prefix: str = "", *, required: bool = True) -> float | None:
-        value = self.get(node, name, prefix, required=required)
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise self.fail(prefix + name, f"must be a finite number, got {value!r}")
-        return float(value)
+        value = self.checked(node, name, prefix, required, _is_finite_number, "a finite number")
+        return None if value is None else float(value)
 
     def string(self, node: Mapping, name: str, prefix: str = "", *, required: bool = True) -> str | None:
-        value = self.get(node, name, prefix, required=required)
-        if value is None:
-            return None
-        if not isinstance(value, str):
-            raise self.fail(prefix + name, f"must be a string, got {value!r}")
-        return value
+        return self.checked(node, name, prefix, required, lambda v: isinstance(v, str), "a string")
 
     def strings(self, name: str) -> tuple[str, ...]:
         value = self.get(self.root, name, required=False)

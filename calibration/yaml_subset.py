@@ -211,22 +211,13 @@ def _scalar(text: str, number: int) -> Any:
 
 
 def _split_flow_items(body: str, number: int) -> list[str]:
-    items, quote, start, i = [], "", 0, 0
-    while i < len(body):
-        ch = body[i]
-        if quote:
-            if ch == "\\" and quote == '"':
-                i += 1
-            elif ch == quote:
-                quote = ""
-        elif ch in "\"'":
-            quote = ch
-        elif ch in "[]{}":
+    items, start = [], 0
+    for i, ch in _unquoted(body)[0]:
+        if ch in "[]{}":
             raise YamlSubsetError(number, "nested flow collections are not supported")
-        elif ch == ",":
+        if ch == ",":
             items.append(body[start:i])
             start = i + 1
-        i += 1
     items.append(body[start:])
     stripped = [item.strip() for item in items]
     if stripped == [""]:
