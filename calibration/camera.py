@@ -440,6 +440,7 @@ def look_at(
     A camera 2 m above the table looking down:
 
     >>> import numpy as np
+    >>> from calibration.camera import look_at
     >>> K = np.array([[800.0, 0, 511.5], [0, 800.0, 383.5], [0, 0, 1]])
     >>> cam = look_at(K, np.zeros(5), (1024, 768), eye=(0, 0, 2.0), target=(0, 0, 0))
     >>> cam.world_to_image([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]).round(6).tolist()

@@ -12,6 +12,7 @@ the centre of the top-left pixel at ``(0, 0)``). An operator types one as ``"cir
 :func:`load_regions` reads it (other tables are ignored), :func:`save_regions` writes it, and
 :func:`format_region` is the inverse of :func:`parse_region`, so a file reloads exactly.
 
+>>> from calibration.colour_regions import BoxRegion, CircleRegion, format_regions, parse_region
 >>> regions = {"red": [CircleRegion(120.5, 80.0, 10.0), BoxRegion(300, 40, 16, 12)]}
 >>> print(format_regions(regions), end="")
 # flocklab colour regions: pixels, image frame (u right, v down, top-left pixel centre at 0,0)

@@ -14,6 +14,8 @@ at the image corners. Where the radial polynomial folds back (or the rational mo
 a point may have a second, spurious preimage, so the model is not used past the fold radius
 :attr:`Distortion.r_fold`: points there give ``NaN``.
 
+>>> import numpy as np
+>>> from calibration.distortion import Distortion
 >>> d = Distortion([-0.2, 0.05, 0.0, 0.0])
 >>> xy = np.array([[0.3, -0.2]])
 >>> bool(np.allclose(d.undistort(d.distort(xy)), xy, rtol=0, atol=1e-12))
