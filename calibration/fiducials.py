@@ -1,6 +1,7 @@
-"""ArUco markers lying on the floor at surveyed positions: the lab's world-frame fiducials.
+"""Floor fiducials: ArUco markers lying on the floor at surveyed positions, which set the world frame.
 
-A survey file (TOML) lists the markers, their centres in the world frame and their size::
+They are not the robots' colour markers (those are :mod:`vision`'s). A survey file (TOML, see
+``docs/calibration-files.md``) lists the markers, their centres in the world frame and their size::
 
     dictionary = "DICT_4X4_50"   # predefined ArUco dictionary
     size_mm = 100                # default printed side (black border included), millimetres

@@ -1,22 +1,16 @@
 """Calibration files: one human-readable, diff-able YAML file per camera.
 
-Format
-------
-We write OpenCV's ``cv2.FileStorage`` YAML (``%YAML:1.0``, matrices as ``!!opencv-matrix``)
-with the key names of OpenCV's own calibration sample (``camera_matrix``,
-``distortion_coefficients``, ``image_width``, ``image_height``, ``avg_reprojection_error``,
-``per_view_reprojection_errors``). Why this and not ROS ``camera_info``: any OpenCV program in any
-language reads it with ``FileStorage::read`` and no extra library; it holds OpenCV's full
-distortion vector (up to 14 coefficients, where ``camera_info`` knows only ``plumb_bob`` and
+The format, field by field with units and frames, is in ``docs/calibration-files.md``. In short:
+OpenCV's ``cv2.FileStorage`` YAML (``%YAML:1.0``, matrices as ``!!opencv-matrix``) with the key
+names of OpenCV's own calibration sample, so any OpenCV program reads it; it holds OpenCV's full
+distortion vector (up to 14 coefficients, where ROS ``camera_info`` knows only ``plumb_bob`` and
 ``rational_polynomial``) and has room for what ``camera_info`` has none for: the camera's pose in
-the lab's world frame, residuals, the board and the model flags. ROS ``camera_info`` files
-(``plumb_bob``, ``rational_polynomial``) are loaded too; their rectification and projection
-matrices are ignored (they describe a stereo rectification, not this model) and they carry no
-pose.
+the lab's world frame, residuals, the board and the model flags. ROS ``camera_info`` files are
+loaded too (their rectification and projection matrices are ignored; they carry no pose).
 
 Numbers are written in Python's shortest exact form (``repr``), so a file reloads bit for bit and
 a re-calibration shows up in ``git diff`` as the lines that changed. Files are written whole to a
-temporary file and renamed, so a crash never leaves half a calibration behind.
+temporary file and renamed (:func:`calibration.text_files.write_text_atomic`).
 
 Reading does not use ``cv2.FileStorage`` (it can abort the process on malformed text, see
 :mod:`calibration.yaml_subset`): every problem (empty, not YAML, truncated, a missing or
