@@ -22,6 +22,7 @@ Anything else (flow mappings, anchors, multi-line strings, nested flow sequences
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -237,6 +238,11 @@ def _value(text: str, number: int) -> Any:
     return _scalar(text, number)
 
 
+def _is_item(line: _Line) -> bool:
+    """Whether ``line`` is a block sequence item (``- value`` or a bare ``-``)."""
+    return line.text.startswith("- ") or line.text == "-"
+
+
 class _Parser:
     def __init__(self, lines: list[_Line]) -> None:
         self.lines = lines
@@ -245,7 +251,7 @@ class _Parser:
     def block(self) -> Any:
         """The mapping or sequence starting at the current line, at that line's indentation."""
         line = self.lines[self.i]
-        if line.text.startswith("- ") or line.text == "-":
+        if _is_item(line):
             return self.sequence(line.indent)
         return self.mapping(line.indent)
 
@@ -253,8 +259,7 @@ class _Parser:
         """The block nested under ``parent`` (deeper, or a sequence at the same indent)."""
         if self.i < len(self.lines):
             nxt = self.lines[self.i]
-            is_item = nxt.text.startswith("- ") or nxt.text == "-"
-            if nxt.indent > parent.indent or (nxt.indent == parent.indent and is_item and tag == ""):
+            if nxt.indent > parent.indent or (nxt.indent == parent.indent and _is_item(nxt) and tag == ""):
                 value = self.block()
                 if tag:
                     if not isinstance(value, Mapping):
@@ -265,16 +270,23 @@ class _Parser:
             raise YamlSubsetError(parent.number, f"tag !!{tag} with no mapping under it")
         return None
 
-    def mapping(self, indent: int) -> Mapping:
-        out = Mapping()
+    def _block(self, indent: int, *, items: bool) -> Iterator[_Line]:
+        """The lines of the block at ``indent`` from the current one: sequence items (``- ...``)
+        when ``items``, else mapping entries; it ends at a shallower line or one of the other kind.
+        The caller moves :attr:`i` past each line it takes."""
         while self.i < len(self.lines):
             line = self.lines[self.i]
             if line.indent < indent:
-                break
+                return
             if line.indent > indent:
                 raise YamlSubsetError(line.number, "unexpected indentation")
-            if line.text.startswith("- ") or line.text == "-":
-                break
+            if _is_item(line) != items:
+                return
+            yield line
+
+    def mapping(self, indent: int) -> Mapping:
+        out = Mapping()
+        for line in self._block(indent, items=False):
             key, rest = _split_key(line)
             if key in out:
                 raise YamlSubsetError(line.number, f"duplicate key {key!r}")
@@ -290,14 +302,7 @@ class _Parser:
 
     def sequence(self, indent: int) -> list[Any]:
         out: list[Any] = []
-        while self.i < len(self.lines):
-            line = self.lines[self.i]
-            if line.indent < indent:
-                break
-            if line.indent > indent:
-                raise YamlSubsetError(line.number, "unexpected indentation")
-            if not (line.text.startswith("- ") or line.text == "-"):
-                break
+        for line in self._block(indent, items=True):
             self.i += 1
             rest = line.text[1:].strip()
             if rest == "":
@@ -321,7 +326,7 @@ def parse(text: str) -> Mapping:
     if lines[0].indent != 0:
         raise YamlSubsetError(lines[0].number, "the document must start at column 1")
     parser = _Parser(lines)
-    if lines[0].text.startswith("- ") or lines[0].text == "-":
+    if _is_item(lines[0]):
         raise YamlSubsetError(lines[0].number, "the document must be a mapping, not a sequence")
     root = parser.mapping(0)
     if parser.i < len(lines):
