@@ -23,10 +23,6 @@ from scipy.sparse import coo_array
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-#: Khepera II diameter, metres: two robot centres closer than this have collided.
-ROBOT_DIAMETER = 0.07
-
-
 def edges(positions: np.ndarray, r: float) -> np.ndarray:
     """Undirected edges of the r-graph as an ``(E, 2)`` int array of ``i < j``, sorted.
 

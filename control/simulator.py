@@ -1,12 +1,13 @@
-"""A kinematic world: a fleet controller drives vehicles tick by tick on a simulated clock.
+"""A kinematic simulation: a fleet controller drives vehicles tick by tick on a simulated clock.
 
 One tick at time ``t = k dt`` (seconds): the sensor measures the true state (noise, delay), the
 controller turns the measured positions and their finite-difference velocities into desired world
 velocities, the vehicle model turns those into commands (saturated, quantised), the metrics are taken
-on the true positions, the tick is yielded, and the world integrates the commands over ``dt``.
+on the true positions, the tick is yielded, and the vehicle model integrates the commands over
+``dt``. The :class:`Mission` says what the fleet is asked to do and how it is measured.
 Everything is deterministic given the seed: the only randomness is the sensor's generator.
 
-Frames and units: world frame, metres, seconds, radians.
+Frames and units: world frame, metres, seconds, radians (see ``docs/frames-and-units.md``).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ class SimClock:
 
 
 @dataclass(frozen=True)
-class World:
+class Mission:
     """The mission and the measurement model of a simulated run.
 
     Parameters
@@ -74,7 +75,7 @@ class World:
         for name in ("d", "r", "dt"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"World.{name} must be a positive number, got {value!r}")
+                raise ConfigError(f"Mission.{name} must be a positive number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,7 @@ def run(
     vehicle: Vehicle,
     positions: np.ndarray,
     headings: np.ndarray | None,
-    world: World,
+    mission: Mission,
     steps: int,
     *,
     rng: np.random.Generator | int | None = None,
@@ -134,7 +135,7 @@ def run(
         ``(N, l)`` start positions, metres; ``l`` must match the vehicle's dimension.
     headings:
         ``(N,)`` start headings, radians; ``None`` means zeros.
-    world:
+    mission:
         Mission, metric parameters, period and measurement model.
     steps:
         Number of ticks.
@@ -149,19 +150,19 @@ def run(
         raise ConfigError(f"headings must be ({len(p)},), got {h.shape}")
     if steps < 0:
         raise ConfigError(f"steps must be >= 0, got {steps}")
-    obstacles = world.obstacles if world.obstacles is not None else Obstacles.none(p.shape[1])
-    sensor = Sensor(world.noise, rng)
-    clock = SimClock(world.dt)
+    obstacles = mission.obstacles if mission.obstacles is not None else Obstacles.none(p.shape[1])
+    sensor = Sensor(mission.noise, rng)
+    clock = SimClock(mission.dt)
     previous: np.ndarray | None = None
     residual: np.ndarray | None = None
     for k in range(steps):
         t = clock.now
         measured, measured_h = sensor.measure(p, h)
-        vel_measured = np.zeros_like(p) if previous is None else (measured - previous) / world.dt
+        vel_measured = np.zeros_like(p) if previous is None else (measured - previous) / mission.dt
         previous = measured
-        out = controller.step(measured, vel_measured, t, world.rendezvous, obstacles)
+        out = controller.step(measured, vel_measured, t, mission.rendezvous, obstacles)
         command, residual = vehicle.command(out.velocity, measured_h, residual)
-        point = None if world.rendezvous is None else world.rendezvous.at(t)[0]
+        point = None if mission.rendezvous is None else mission.rendezvous.at(t)[0]
         yield Tick(
             step=k,
             t=t,
@@ -172,9 +173,9 @@ def run(
             command=command,
             tasks=out.tasks,
             targets=out.targets,
-            metrics=metrics.measure(p, world.d, world.r, point),
+            metrics=metrics.measure(p, mission.d, mission.r, point),
         )
-        p, h = vehicle.integrate(p, h, command, world.dt)
+        p, h = vehicle.integrate(p, h, command, mission.dt)
         clock.advance()
 
 
@@ -193,7 +194,7 @@ class RunSummary:
     min_distance:
         Smallest distance between two robots over all ticks, metres.
     collision_ticks:
-        Number of ticks with two robots closer than a robot diameter (7 cm).
+        Number of ticks with two robots closer than the collision distance (a robot diameter).
     max_components:
         Largest number of r-graph components over the run (``final.components`` is the last).
     steps, sim_time, wall_time:
@@ -220,9 +221,10 @@ def simulate(
     vehicle: Vehicle,
     positions: np.ndarray,
     headings: np.ndarray | None,
-    world: World,
+    mission: Mission,
     steps: int,
     *,
+    collision_distance: float,
     rng: np.random.Generator | int | None = None,
     threshold: float = 0.01,
     progress: Callable[[int, int], None] | None = None,
@@ -231,6 +233,9 @@ def simulate(
 
     Parameters
     ----------
+    collision_distance:
+        Two robot centres closer than this (metres: the robots' diameter, which the composition
+        root takes from the robot model) count as a collision.
     threshold:
         Level of the normalised deviation energy ``E / d^2`` for the convergence time.
     progress:
@@ -238,18 +243,20 @@ def simulate(
     """
     if steps < 1:
         raise ConfigError(f"steps must be >= 1, got {steps}")
+    if not (math.isfinite(collision_distance) and collision_distance >= 0):
+        raise ConfigError(f"collision_distance must be >= 0 metres, got {collision_distance!r}")
     start = time.perf_counter()
     tracker = metrics.ConvergenceTracker(threshold)
     connected = metrics.ConvergenceTracker(1.5)  # components < 1.5: connected from then on
     closest = math.inf
     collisions = 0
     worst_components = 0
-    for tick in run(controller, vehicle, positions, headings, world, steps, rng=rng):
+    for tick in run(controller, vehicle, positions, headings, mission, steps, rng=rng):
         m = tick.metrics
         tracker.update(tick.t, m.deviation_energy_normalized)
         connected.update(tick.t, m.components)
         closest = min(closest, m.min_distance)
-        collisions += m.min_distance < metrics.ROBOT_DIAMETER
+        collisions += m.min_distance < collision_distance
         worst_components = max(worst_components, m.components)
         if progress is not None:
             progress(tick.step + 1, steps)

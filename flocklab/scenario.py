@@ -1,5 +1,6 @@
 """Simulation scenarios: a frozen configuration loaded from TOML, command-line overrides, and the
-assembly of controller, vehicle, start configuration and world for :mod:`control.simulator`.
+assembly of controller, vehicle, start configuration and mission for :mod:`control.simulator`.
+The robot is :class:`robots.KheperaModel`, injected here into the simulator's unicycle.
 
 A scenario is a built-in name (``flocklab/scenarios/<name>.toml``) or a path to a TOML file; the
 built-in files are documented field by field and meant to be copied and edited. Units are SI
@@ -21,12 +22,13 @@ import numpy as np
 
 from control.errors import ConfigError
 from control.interface import FleetController, Obstacles, Rendezvous
-from control.metrics import ROBOT_DIAMETER
 from control.noise import MeasurementNoise
 from control.olfati import OlfatiParams, OlfatiSaberController
 from control.params import NSBParams
-from control.simulator import RunSummary, World, random_headings, random_start, simulate
-from control.vehicles import HeadingMode, SingleIntegrator, Unicycle, Vehicle, VehicleLimits
+from control.simulator import Mission, RunSummary, random_headings, random_start, simulate
+from control.vehicles import HeadingMode, SingleIntegrator, Unicycle, Vehicle
+from robots.errors import RobotConfigError
+from robots.model import KheperaModel
 
 VEHICLES = ("integrator", "unicycle")
 CONTROLLERS = ("nsb", "olfati")
@@ -67,9 +69,11 @@ class Scenario:
         Rendez-vous point (m) and its velocity (m/s), or ``None`` for free flocking.
     obstacles, obstacle_margin:
         Obstacles, and the extra distance (m) beyond the radius a robot centre keeps from one.
-    heading, look_ahead, heading_gain, dither, limits:
-        Unicycle heading controller and wheel-speed error feedback (see :mod:`control.vehicles`)
-        and actuator limits.
+    heading, look_ahead, heading_gain, dither:
+        Unicycle heading controller and wheel-speed error feedback (see :mod:`control.vehicles`).
+    robot:
+        The robot model: wheel base, limits, wheel-speed grid, arc step and the diameter that
+        sets the collision distance (integrators use only its ``v_max`` and diameter).
     noise:
         Measurement noise bounds and delay; ``noise_enabled`` switches the noise on (the delay
         always applies).
@@ -102,7 +106,7 @@ class Scenario:
     look_ahead: float = 0.03
     heading_gain: float = 3.0
     dither: bool = True
-    limits: VehicleLimits = field(default_factory=VehicleLimits)
+    robot: KheperaModel = field(default_factory=KheperaModel)
     noise_enabled: bool = False
     noise: MeasurementNoise = field(default_factory=MeasurementNoise.lab)
     convergence_threshold: float = 0.01
@@ -121,8 +125,8 @@ class Scenario:
             _check(math.isfinite(value) and value > 0, name, value, "must be a positive number")
         _check(self.r > self.d, "r", self.r, f"must exceed d = {self.d}")
         _check(self.steps >= 1, "steps", self.steps, "must be an integer >= 1")
-        _check(self.min_spacing >= ROBOT_DIAMETER, "min_spacing", self.min_spacing,
-               f"must be at least the robot diameter {ROBOT_DIAMETER} m")
+        _check(self.min_spacing >= self.robot.diameter_m, "min_spacing", self.min_spacing,
+               f"must be at least the robot diameter {self.robot.diameter_m} m")
         # Random sequential placement jams near n s^dim = 0.7 (side + s)^dim; stay well below it.
         _check(self.agents * self.min_spacing**self.dim <= 0.5 * (self.start_side + self.min_spacing) ** self.dim,
                "start.side", self.start_side,
@@ -153,7 +157,7 @@ class Scenario:
     def olfati_params(self) -> OlfatiParams:
         """Olfati-Saber parameters with the scenario's ``d``, ``r`` and period."""
         return dataclasses.replace(self.olfati, d=self.d, r=self.r, period=self.dt,
-                                   max_speed=self.limits.max_speed)
+                                   max_speed=self.robot.v_max)
 
     def make_controller(self) -> FleetController:
         """A fresh fleet controller of the scenario's kind."""
@@ -166,10 +170,10 @@ class Scenario:
     def make_vehicle(self) -> Vehicle:
         """The vehicle model shared by the fleet."""
         if self.vehicle == "integrator":
-            return SingleIntegrator(self.dim, self.limits)
-        return Unicycle(self.limits, self.heading, self.look_ahead, self.heading_gain, dither=self.dither)
+            return SingleIntegrator(self.dim, self.robot.v_max)
+        return Unicycle(self.robot, self.heading, self.look_ahead, self.heading_gain, dither=self.dither)
 
-    def make_world(self) -> World:
+    def make_mission(self) -> Mission:
         """Mission, period and measurement model."""
         rv = None
         if self.rendezvous is not None:
@@ -184,7 +188,7 @@ class Scenario:
             obstacles = Obstacles.none(self.dim)
         # The delay applies with or without the noise; the error bounds only when it is enabled.
         noise = self.noise if self.noise_enabled else MeasurementNoise(delay_ticks=self.noise.delay_ticks)
-        return World(d=self.d, r=self.r, dt=self.dt, rendezvous=rv, obstacles=obstacles, noise=noise)
+        return Mission(d=self.d, r=self.r, dt=self.dt, rendezvous=rv, obstacles=obstacles, noise=noise)
 
     def start(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Random start positions (N, dim), m, spaced by ``min_spacing`` (and connected within
@@ -201,7 +205,8 @@ def simulate_scenario(
     rng = np.random.default_rng(scenario.seed)
     positions, headings = scenario.start(rng)
     return simulate(scenario.make_controller(), scenario.make_vehicle(), positions, headings,
-                    scenario.make_world(), scenario.steps, rng=rng,
+                    scenario.make_mission(), scenario.steps, rng=rng,
+                    collision_distance=scenario.robot.diameter_m,
                     threshold=scenario.convergence_threshold, progress=progress)
 
 
@@ -219,7 +224,7 @@ _TABLES = {
     "start": {"side", "centre", "min_spacing", "reach"},
     "rendezvous": {"position", "velocity"},
     "vehicle": {"model", "heading", "look_ahead", "heading_gain", "dither", "max_speed",
-                "max_turn_rate_deg", "wheel_step", "wheel_base"},
+                "max_turn_rate_deg", "wheel_base"},
     "noise": {"enabled", "position", "heading_deg", "delay_ticks"},
     "metrics": {"convergence_threshold"},
 }
@@ -308,13 +313,13 @@ def from_mapping(data: Mapping[str, Any], default_name: str = "scenario") -> Sce
             kw[key] = _get(vehicle, key, float, prefix="vehicle.")
     if "dither" in vehicle:
         kw["dither"] = _get(vehicle, "dither", bool, prefix="vehicle.")
-    limits: dict[str, float] = {}
-    for key in ("max_speed", "wheel_step", "wheel_base"):
+    robot: dict[str, float] = {}
+    for key, name in (("max_speed", "v_max"), ("wheel_base", "wheel_base_m")):
         if key in vehicle:
-            limits[key] = _get(vehicle, key, float, prefix="vehicle.")
+            robot[name] = _get(vehicle, key, float, prefix="vehicle.")
     if "max_turn_rate_deg" in vehicle:
-        limits["max_turn_rate"] = math.radians(_get(vehicle, "max_turn_rate_deg", float, prefix="vehicle."))
-    kw["limits"] = _wrap("vehicle.", VehicleLimits, limits)
+        robot["omega_max"] = math.radians(_get(vehicle, "max_turn_rate_deg", float, prefix="vehicle."))
+    kw["robot"] = _wrap("vehicle.", KheperaModel, robot)
     noise = data.get("noise", {})
     kw["noise_enabled"] = _get(noise, "enabled", bool, False, prefix="noise.")
     lab = MeasurementNoise.lab()
@@ -395,7 +400,7 @@ def _wrap(prefix: str, cls: type, values: dict[str, Any]) -> Any:
     _known(values, known, prefix)
     try:
         return cls(**values)
-    except ConfigError as exc:
+    except (ConfigError, RobotConfigError) as exc:
         raise ConfigError(f"[{prefix.rstrip('.')}] {exc}") from None
     except TypeError as exc:
         raise ConfigError(f"[{prefix.rstrip('.')}] {exc}") from None

@@ -111,10 +111,10 @@ class KheperaEmulator:
         faults: Faults | None = None,
     ) -> None:
         self.config = config or EmulatorConfig()
-        self.world = world if world is not None else EmulatedWorld()
+        self.world = world if world is not None else EmulatedWorld(model=self.config.model)
         self.index = self.world.add_robot(
             self.config.pose,
-            units=self.config.units,
+            model=self.config.model,
             accel_units_per_tick=self.config.accel_units_per_tick,
             profile_acc_divisor=self.config.profile_acc_divisor,
             pwm_full_scale_units=self.config.pwm_full_scale_units,
@@ -559,10 +559,10 @@ class EmulatorFleet:
             raise EmulatorError(f"count: need at least one robot, got {count}")
         if poses is not None and len(poses) != count:
             raise EmulatorError(f"poses: {len(poses)} poses for {count} robots")
-        self.world = world if world is not None else EmulatedWorld()
+        template = config or EmulatorConfig()
+        self.world = world if world is not None else EmulatedWorld(model=template.model)
         self._own_dir = link_dir is None
         self._dir = Path(link_dir or tempfile.mkdtemp(prefix="flocklab-fleet-"))
-        template = config or EmulatorConfig()
         self.emulators: list[KheperaEmulator] = []
         for k in range(count):
             pose = tuple(float(c) for c in poses[k]) if poses is not None else (0.2 * k, 0.0, 0.0)

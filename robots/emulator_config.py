@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, fields
 
 from robots import protocol
 from robots.errors import EmulatorError, ProtocolError, RobotConfigError
-from robots.units import KheperaUnits
+from robots.model import KheperaModel
 
 __all__ = ["BAD_ARGUMENT_POLICIES", "DEFAULT_BANNER", "EmulatorConfig", "Faults"]
 
@@ -38,8 +38,8 @@ class EmulatorConfig:
         File name of the stable link in ``link_dir``.
     pose:
         Start pose ``(x, y, theta)`` in the world: metres, radians.
-    units:
-        Geometry (wheel base, encoder resolution) of the robot.
+    model:
+        Geometry (wheel base, encoder resolution, size) of the robot.
     bios_version, protocol_version:
         What B answers.
     banner:
@@ -75,7 +75,7 @@ class EmulatorConfig:
 
     name: str = "khepera"
     pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    units: KheperaUnits = field(default_factory=KheperaUnits)
+    model: KheperaModel = field(default_factory=KheperaModel)
     bios_version: str = "5.02"
     protocol_version: str = "5.01"
     banner: tuple[str, ...] = DEFAULT_BANNER

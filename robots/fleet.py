@@ -12,6 +12,13 @@ Each robot thread holds a mailbox of one command: :meth:`Fleet.send` overwrites 
 that fell behind skips to the newest command instead of working through a backlog. A robot whose
 commands stop arriving for ``watchdog_timeout`` seconds is stopped by its own thread.
 
+:meth:`Fleet.send` quantises with :meth:`robots.model.KheperaModel.wheel_commands`, the simulator's
+algorithm, and holds each robot's carried rounding error from tick to tick. A robot's carry is
+cleared when its chain of delivered commands broke: a command that failed (timeout, lost link,
+reconnect), a watchdog stop, or wheel speeds sent directly with :meth:`Fleet.send_wheel_speeds`.
+The carry is speed the wheels still owe to commands the robot ran as sent; after a stop or a gap
+the robot did not run them, and paying the debt would jerk it. A halted fleet sends nothing more.
+
 Every control tick's outcome is plain data: :class:`TickDelivery` (which robots confirmed the
 command of that tick before the next one was sent) and :class:`RobotHealth` per robot.
 """
@@ -30,7 +37,6 @@ from numpy.typing import ArrayLike, NDArray
 from robots.errors import RobotConfigError, RobotError
 from robots.khepera import Khepera, KheperaConfig
 from robots.safety import StopReport, Watchdog, stop_until
-from robots.units import unicycle_to_wheels
 
 __all__ = ["Fleet", "FleetConfig", "RobotHealth", "Ticker", "TickDelivery"]
 
@@ -195,6 +201,8 @@ class _RobotThread(threading.Thread):
         self.commands_confirmed = 0
         self.ticks_skipped = 0
         self.watchdog_stops = 0
+        self.interruptions = 0
+        """Commands that failed plus watchdog stops: where the chain of delivered commands broke."""
         self._clean: deque[bool] = deque(maxlen=8)
 
     def post(self, tick: int, left: int, right: int) -> None:
@@ -259,6 +267,7 @@ class _RobotThread(threading.Thread):
             self.robot.set_wheel_speeds(left, right)
         except RobotError:
             self._clean.append(False)
+            self.interruptions += 1
             return
         self._clean.append(self.robot.last_attempts == 1)
         self.confirmed = (tick, time.monotonic())
@@ -273,6 +282,7 @@ class _RobotThread(threading.Thread):
                     self._watchdog.feed(time.monotonic())
             return
         self.watchdog_stops += 1
+        self.interruptions += 1
 
     def health(self, lost_after: float) -> RobotHealth:
         stats = self.robot.stats()
@@ -343,6 +353,8 @@ class Fleet:
         self._history: deque[TickDelivery] = deque(maxlen=self.config.history)
         self._halt_report: StopReport | None = None
         self._halting = False
+        self._carry = np.zeros((len(robots), 2))  # m/s, per robot and wheel
+        self._interruptions = [0] * len(robots)
         for thread in self._threads:
             thread.start()
 
@@ -357,24 +369,39 @@ class Fleet:
     def send(self, v: ArrayLike, omega: ArrayLike) -> int:
         """Command every robot with unicycle velocities, shape ``(n,)`` each (m/s, rad/s).
 
+        The wheel speeds come from :meth:`robots.model.KheperaModel.wheel_commands` with each
+        robot's carried rounding error (see the module docstring for when it is cleared).
+
         Returns
         -------
         int
             The tick number of this command.
         """
-        left, right = unicycle_to_wheels(
+        for k, thread in enumerate(self._threads):
+            seen = thread.interruptions
+            if seen != self._interruptions[k]:
+                self._interruptions[k] = seen
+                self._carry[k] = 0.0
+        wheels, carry = self.config.robot.model.wheel_commands(
             np.broadcast_to(np.asarray(v, dtype=np.float64), (len(self),)),
             np.broadcast_to(np.asarray(omega, dtype=np.float64), (len(self),)),
-            self.config.robot.units,
+            self._carry,
         )
-        return self.send_wheel_speeds(np.stack([left, right], axis=1))
+        tick = self._post(wheels)
+        self._carry = carry
+        return tick
 
     def send_wheel_speeds(self, wheels: ArrayLike) -> int:
         """Command every robot with wheel speeds, shape ``(n, 2)`` (left, right), pulses per 10 ms.
 
         Returns at once; each robot's thread sends its command. The previous tick's
-        :class:`TickDelivery` is recorded first.
+        :class:`TickDelivery` is recorded first. Clears the carry of :meth:`send`.
         """
+        tick = self._post(wheels)
+        self._carry[:] = 0.0
+        return tick
+
+    def _post(self, wheels: ArrayLike) -> int:
         array = np.asarray(wheels)
         if array.shape != (len(self), 2) or not np.issubdtype(array.dtype, np.integer):
             raise RobotConfigError(

@@ -1,9 +1,9 @@
 """One Khepera II robot over one serial port: commands in SI units, checked replies, link health.
 
 The robot object is the driver proper. It sits on a :class:`robots.transport.Transport` (bytes),
-speaks :mod:`robots.protocol` (frames) and converts with :mod:`robots.units` (SI <-> pulses).
+speaks :mod:`robots.protocol` (frames) and converts with :mod:`robots.model` (speeds) and :mod:`robots.units` (pulses).
 
-Link policy (see ``shared/design/KHEPERA.md``, "Known pitfalls"):
+Link policy (see ``docs/khepera-protocol.md``):
 
 - One command in flight per robot: every exchange holds the robot's lock, so a fleet thread, a
   watchdog and a stop on exit can share one robot safely.
@@ -43,7 +43,8 @@ from robots.errors import (
 )
 from robots.protocol import ControllerStatus, Junk, LineReader, NotFound, Reply
 from robots.transport import SerialSettings, Transport
-from robots.units import EncoderUnwrapper, KheperaUnits, counts_to_metres, unicycle_to_wheels
+from robots.model import KheperaModel
+from robots.units import EncoderUnwrapper, counts_to_metres
 
 __all__ = ["Khepera", "KheperaConfig", "LinkStats"]
 
@@ -59,8 +60,8 @@ class KheperaConfig:
     ----------
     serial:
         Framing, baud rate, terminator and port locking.
-    units:
-        Geometry, unit conversion and saturation.
+    model:
+        Geometry, units, limits and the wheel-speed grid.
     reply_timeout:
         Seconds to wait for a reply on top of the wire time of the exchange (Player waits 0.1 s,
         RoadNarrows 0.3 s).
@@ -78,7 +79,7 @@ class KheperaConfig:
     """
 
     serial: SerialSettings = field(default_factory=SerialSettings)
-    units: KheperaUnits = field(default_factory=KheperaUnits)
+    model: KheperaModel = field(default_factory=KheperaModel)
     reply_timeout: float = 0.1
     retries: int = 2
     stop_retries: int = 5
@@ -224,21 +225,23 @@ class Khepera:
     def set_speed(self, v: float, omega: float) -> tuple[int, int]:
         """Drive at forward speed ``v`` (m/s) and turn rate ``omega`` (rad/s, CCW positive).
 
-        The velocities are saturated and quantised by :func:`robots.units.unicycle_to_wheels`.
+        The velocities are saturated and put on the nearest point of the wheel-speed grid by
+        :meth:`robots.model.KheperaModel.wheel_commands` (no carried error: one command alone;
+        :meth:`robots.fleet.Fleet.send` carries it from tick to tick).
 
         Returns
         -------
         tuple of int
             The wheel speeds sent, ``(left, right)`` in pulses per 10 ms.
         """
-        left, right = unicycle_to_wheels(v, omega, self.config.units)
-        wheels = int(left), int(right)
+        grid, _ = self.config.model.wheel_commands(v, omega, feedback=False)
+        wheels = int(grid[0, 0]), int(grid[0, 1])
         self.set_wheel_speeds(*wheels)
         return wheels
 
     def set_wheel_speeds(self, left: int, right: int) -> None:
         """Send ``D,left,right``: wheel speeds in pulses per 10 ms, each within +-max_units."""
-        limit = self.config.units.max_units
+        limit = self.config.model.max_units
         for name, value in (("left", left), ("right", right)):
             if isinstance(value, bool | float) or not -limit <= int(value) <= limit:
                 raise ProtocolError(
@@ -261,7 +264,7 @@ class Khepera:
     def read_speeds(self) -> tuple[float, float]:
         """Wheel speeds ``(left, right)`` measured by the robot, m/s."""
         left, right = protocol.speeds(self.command("E"))
-        unit = self.config.units.speed_unit_mps
+        unit = self.config.model.speed_unit_mps
         return left * unit, right * unit
 
     def read_encoders(self) -> tuple[float, float]:
@@ -272,7 +275,7 @@ class Khepera:
         """
         counts = protocol.positions(self.command("H"))
         total = self._encoders.update(np.asarray(counts, dtype=np.int64))
-        metres = counts_to_metres(total, self.config.units)
+        metres = counts_to_metres(total, self.config.model)
         return float(metres[0]), float(metres[1])
 
     def reset_encoders(self) -> None:

@@ -3,12 +3,12 @@
 Host to robot: one upper-case letter, then comma-separated decimal integers, then one terminator
 (``b"\\r"`` by default; the robot accepts CR or LF). Robot to host: the same letter in lower case,
 then comma-separated values, then ``b"\\r\\n"``. An unknown letter is answered with the line
-``Command not found``; after a reset the BIOS prints a banner. See ``shared/design/KHEPERA.md``.
+``Command not found``; after a reset the BIOS prints a banner. See ``docs/khepera-protocol.md``.
 
 The host side uses :func:`encode`, :class:`LineReader` (or :func:`parse_line`), :func:`check_reply`
 and the typed decoders (:func:`speeds`, :func:`positions`, ...). The robot side (the emulator)
 uses :func:`parse_command` and :func:`encode_reply`. Every value here is in device units: speeds in
-pulses per 10 ms, positions in pulses; :mod:`robots.units` converts to SI.
+pulses per 10 ms, positions in pulses; :mod:`robots.model` and :mod:`robots.units` convert to SI.
 """
 
 from __future__ import annotations

@@ -10,11 +10,13 @@ Model, per robot and tick (``tick_s``, 10 ms):
    like the on-board PID would; in position mode (C) the target speed follows a trapezoidal
    profile toward the target position (J's maximum speed and acceleration);
 2. the encoder counters advance by the speed (a speed unit *is* pulses per tick);
-3. the pose follows the exact arc of a unicycle with those wheel speeds.
+3. the pose follows the exact arc of a unicycle with those wheel speeds
+   (:meth:`robots.model.KheperaModel.arc_step`, the simulator's step).
 
 Frames: world ``x, y`` in metres, heading ``theta`` in radians counter-clockwise from the world x
-axis, in (-pi, pi]. Robots are discs of ``robot_radius_m``; they do not collide (they pass through
-each other and through walls), which the tests of a controller must keep in mind.
+axis, in [-pi, pi) (see ``docs/frames-and-units.md``). Robots are discs of the model's
+``diameter_m``; they do not collide (they pass through each other and through walls), which the
+tests of a controller must keep in mind.
 
 Time comes from a clock (``time.monotonic`` by default); a test may pass its own and call
 :meth:`EmulatedWorld.advance_to`.
@@ -32,7 +34,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robots.errors import RobotConfigError
-from robots.units import KheperaUnits, wrap_int32
+from robots.model import KheperaModel
+from robots.units import wrap_int32
 
 __all__ = [
     "MODE_POSITION",
@@ -68,8 +71,6 @@ class WorldConfig:
     ----------
     walls:
         Wall segments ``(x0, y0, x1, y1)`` in world metres. :meth:`arena` builds a rectangle.
-    robot_radius_m:
-        Radius of a robot's body, metres (the Khepera II is 70 mm across).
     sensor_angles_rad:
         Mounting angles of the 8 IR sensors, radians counter-clockwise from the heading; each
         sensor sits on the body's rim and looks radially outward.
@@ -82,11 +83,11 @@ class WorldConfig:
     proximity_noise:
         Standard deviation of additive Gaussian noise on every reading, counts (0: none).
     tick_s:
-        The robot's control period, seconds; also the period of the speed unit.
+        The robot's control period, seconds; it must equal the model's ``speed_period_s`` (a
+        speed unit is pulses per tick).
     """
 
     walls: tuple[tuple[float, float, float, float], ...] = ()
-    robot_radius_m: float = 0.035
     sensor_angles_rad: tuple[float, ...] = tuple(map(math.radians, KHEPERA_SENSOR_ANGLES_DEG))
     sensor_range_m: float = 0.05
     sensor_half_angle_rad: float = math.radians(20.0)
@@ -95,7 +96,7 @@ class WorldConfig:
     tick_s: float = 0.010
 
     def __post_init__(self) -> None:
-        for name in ("robot_radius_m", "sensor_range_m", "sensor_half_angle_rad", "tick_s"):
+        for name in ("sensor_range_m", "sensor_half_angle_rad", "tick_s"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise RobotConfigError(f"{name}: must be a positive finite number, got {value!r}")
@@ -124,8 +125,7 @@ class WorldConfig:
 class _Robot:
     """Per-robot parameters fixed when the robot is added."""
 
-    wheel_base_m: float
-    metres_per_pulse: float
+    model: KheperaModel
     accel: float  # speed units per tick
     profile_acc_divisor: float
     pwm_full_scale_units: float
@@ -140,6 +140,8 @@ class EmulatedWorld:
     ----------
     config:
         Walls and the sensor model.
+    model:
+        The robots' body: wheel base, speed unit, size (every robot of a world shares it).
     clock:
         Seconds, monotonic; :func:`time.monotonic` by default.
     rng:
@@ -150,10 +152,17 @@ class EmulatedWorld:
         self,
         config: WorldConfig | None = None,
         *,
+        model: KheperaModel | None = None,
         clock: Callable[[], float] = time.monotonic,
         rng: int | np.random.Generator | None = None,
     ) -> None:
         self.config = config or WorldConfig()
+        self.model = model or KheperaModel()
+        if self.model.speed_period_s != self.config.tick_s:
+            raise RobotConfigError(
+                f"model.speed_period_s: {self.model.speed_period_s} s differs from the world's "
+                f"tick_s {self.config.tick_s} s (a speed unit is pulses per tick)"
+            )
         self._clock = clock
         self._rng = np.random.default_rng(rng)
         self._lock = threading.RLock()
@@ -168,8 +177,6 @@ class EmulatedWorld:
         self._acc = np.empty((0, 2))  # per-wheel acceleration limit in use, units per tick
         self._profile_acc = np.empty((0, 2))  # J: acceleration of position mode, units per tick
         self._mode = np.empty((0, 2), dtype=np.int64)
-        self._mpp = np.empty(0)  # metres per pulse, per robot
-        self._base = np.empty(0)  # wheel base, metres, per robot
         self._walls = np.asarray(self.config.walls, dtype=np.float64).reshape(-1, 4)
         self._angles = np.asarray(self.config.sensor_angles_rad, dtype=np.float64)
 
@@ -179,7 +186,7 @@ class EmulatedWorld:
         self,
         pose: Sequence[float] = (0.0, 0.0, 0.0),
         *,
-        units: KheperaUnits | None = None,
+        model: KheperaModel | None = None,
         accel_units_per_tick: float = 3.0,
         profile_acc_divisor: float = 64.0,
         pwm_full_scale_units: float = 127.0,
@@ -187,11 +194,15 @@ class EmulatedWorld:
     ) -> int:
         """Add a robot at ``pose`` ``(x, y, theta)`` (metres, radians); return its index.
 
-        ``accel_units_per_tick`` limits the speed controller (speed units per 10 ms tick);
+        ``model`` must be the world's (None: the world's); ``accel_units_per_tick`` limits the
+        speed controller (speed units per 10 ms tick);
         ``profile_acc_divisor``, ``pwm_full_scale_units`` and ``profile`` (J's default
         ``vmax_l, acc_l, vmax_r, acc_r``) are as in :class:`robots.emulator.EmulatorConfig`.
         """
-        units = units or KheperaUnits()
+        if model is not None and model != self.model:
+            raise RobotConfigError(
+                f"model: a robot's model {model} differs from the world's {self.model}"
+            )
         if len(pose) != 3 or not all(math.isfinite(c) for c in pose):
             raise RobotConfigError(f"pose: must be 3 finite numbers (x, y, theta), got {pose!r}")
         for name, value in (
@@ -202,8 +213,7 @@ class EmulatedWorld:
             if not (math.isfinite(value) and value > 0):
                 raise RobotConfigError(f"{name}: must be a positive finite number, got {value!r}")
         robot = _Robot(
-            wheel_base_m=units.wheel_base_m,
-            metres_per_pulse=units.metres_per_pulse,
+            model=self.model,
             accel=float(accel_units_per_tick),
             profile_acc_divisor=float(profile_acc_divisor),
             pwm_full_scale_units=float(pwm_full_scale_units),
@@ -224,8 +234,6 @@ class EmulatedWorld:
             divisor = robot.profile_acc_divisor
             self._profile_acc = np.vstack([self._profile_acc, [acc_l / divisor, acc_r / divisor]])
             self._mode = np.vstack([self._mode, [MODE_SPEED, MODE_SPEED]])
-            self._mpp = np.append(self._mpp, robot.metres_per_pulse)
-            self._base = np.append(self._base, robot.wheel_base_m)
             return len(self._robots) - 1
 
     def __len__(self) -> int:
@@ -277,16 +285,13 @@ class EmulatedWorld:
         self._move(self._speed, ticks)
 
     def _move(self, speed: NDArray[np.float64], ticks: int) -> None:
-        """Exact unicycle arc for wheel speeds held ``ticks`` ticks."""
-        travel = speed * (self._mpp * ticks)[:, None]
-        ds = travel.sum(axis=1) / 2.0
-        dtheta = (travel[:, 1] - travel[:, 0]) / self._base
-        theta = self._pose[:, 2]
-        chord = ds * np.sinc(dtheta / (2.0 * np.pi))  # sin(d/2)/(d/2), 1 at d = 0
-        mid = theta + dtheta / 2.0
-        self._pose[:, 0] += chord * np.cos(mid)
-        self._pose[:, 1] += chord * np.sin(mid)
-        self._pose[:, 2] = np.angle(np.exp(1j * (theta + dtheta)))
+        """Exact unicycle arc for wheel speeds (speed units) held ``ticks`` ticks."""
+        v, omega = self.model.body_velocity(speed)
+        xy, theta = self.model.arc_step(
+            self._pose[:, :2], self._pose[:, 2], v, omega, ticks * self.config.tick_s
+        )
+        self._pose[:, :2] = xy
+        self._pose[:, 2] = theta
 
     # -- commands (device units) ----------------------------------------------------------------
 
@@ -429,7 +434,7 @@ class EmulatedWorld:
         x, y, theta = self._pose[i]
         directions = theta + self._angles
         unit = np.stack([np.cos(directions), np.sin(directions)], axis=1)  # (8, 2)
-        origin = np.array([x, y]) + self.config.robot_radius_m * unit
+        origin = np.array([x, y]) + 0.5 * self.model.diameter_m * unit
         with np.errstate(under="ignore"):
             others = np.delete(self._pose[:, :2], i, axis=0)
             return np.minimum(
@@ -443,7 +448,7 @@ class EmulatedWorld:
         """Per sensor, the distance to the nearest robot disc inside its cone (inf if none)."""
         if len(centres) == 0:
             return np.full(len(origin), np.inf)
-        radius = self.config.robot_radius_m
+        radius = 0.5 * self.model.diameter_m
         offset = centres[None, :, :] - origin[:, None, :]  # (8, m, 2)
         dist = np.hypot(offset[..., 0], offset[..., 1])
         along = np.sum(offset * unit[:, None, :], axis=-1)
