@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from robots.errors import RobotConfigError
-from robots.units import KheperaUnits
+from robots.model import KheperaModel
 from robots.world import MODE_POSITION, MODE_PWM, MODE_SPEED, EmulatedWorld, WorldConfig
 
 TICK = 0.010
@@ -86,14 +86,14 @@ def test_coasting_equals_tick_by_tick(left: int, right: int, n: int, theta: floa
 @settings(max_examples=60, deadline=None)
 @given(st.integers(-127, 127), st.integers(-127, 127), st.integers(1, 300))
 def test_pose_follows_the_exact_arc(left: int, right: int, n: int) -> None:
-    units = KheperaUnits()
+    model = KheperaModel()
     world, clock = make_world()
     i = world.add_robot(accel_units_per_tick=255.0)
     world.set_speeds(i, left, right)
     clock.ticks(n)
     x, y, theta = world.pose(i)
     ds = (left + right) / 2 * MPP * n
-    dtheta = (right - left) * MPP * n / units.wheel_base_m
+    dtheta = (right - left) * MPP * n / model.wheel_base_m
     if abs(dtheta) < 1e-12:
         expected = (ds, 0.0)
     else:
@@ -101,7 +101,7 @@ def test_pose_follows_the_exact_arc(left: int, right: int, n: int) -> None:
         expected = (radius * math.sin(dtheta), radius * (1 - math.cos(dtheta)))
     assert (x, y) == pytest.approx(expected, abs=1e-9)
     assert math.remainder(theta - dtheta, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
-    assert -math.pi <= theta <= math.pi
+    assert -math.pi <= theta < math.pi  # the one convention: [-pi, pi)
 
 
 def test_counters_wrap_and_reset() -> None:
@@ -234,7 +234,7 @@ def test_sensor_noise_is_seeded() -> None:
 @pytest.mark.parametrize(
     ("field", "value"),
     [
-        ("robot_radius_m", 0.0),
+        ("tick_s", 0.0),
         ("sensor_range_m", math.inf),
         ("proximity_noise", -1.0),
         ("proximity_max", 2000),
@@ -253,6 +253,10 @@ def test_add_robot_is_validated() -> None:
         world.add_robot((0.0, math.nan, 0.0))
     with pytest.raises(RobotConfigError, match="accel"):
         world.add_robot(accel_units_per_tick=0.0)
+    with pytest.raises(RobotConfigError, match="model"):
+        world.add_robot(model=KheperaModel(wheel_base_m=0.052))
+    with pytest.raises(RobotConfigError, match="speed_period_s"):
+        EmulatedWorld(WorldConfig(tick_s=0.02))
 
 
 def test_default_profile_applies_until_j_and_after_reset() -> None:

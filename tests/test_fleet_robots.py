@@ -13,7 +13,7 @@ from robots.emulator_config import EmulatorConfig, Faults
 from robots.errors import PortError, RobotConfigError, RobotError
 from robots.fleet import Fleet, FleetConfig, RobotHealth, Ticker, TickDelivery
 from robots.khepera import KheperaConfig
-from robots.units import unicycle_to_wheels
+from robots.model import KheperaModel
 
 ROBOT = KheperaConfig(reply_timeout=0.1, retries=1, reconnect_initial=0.02, reconnect_max=0.1)
 # A generous period: under a loaded test machine the healthy robots still answer well within it.
@@ -52,12 +52,12 @@ def run_ticks(fleet: Fleet, ticks: int, v: np.ndarray, omega: np.ndarray) -> lis
 def test_every_robot_gets_its_own_command(emulators: EmulatorFleet) -> None:
     v = np.linspace(0.0, 0.2, len(emulators))
     omega = np.linspace(-0.5, 0.5, len(emulators))
-    left, right = unicycle_to_wheels(v, omega)
+    wheels_first, _ = KheperaModel().wheel_commands(v, omega)  # the first tick carries nothing
     with Fleet(emulators.paths, CONFIG) as fleet:
         tick = fleet.send(v, omega)
         assert tick == 0
         for k, emu in enumerate(emulators):
-            expected = (int(left[k]), int(right[k]))
+            expected = (int(wheels_first[k, 0]), int(wheels_first[k, 1]))
             assert emu.wait_for(lambda r: r.args == expected and r.letter == "D", 10.0)
         wheels = np.array([[3, 4]] * len(emulators))
         assert fleet.send_wheel_speeds(wheels) == 1

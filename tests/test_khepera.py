@@ -29,7 +29,7 @@ from robots.errors import (
 from robots.khepera import Khepera, KheperaConfig
 from robots.safety import StopOnExit
 from robots.transport import SerialSettings, Transport
-from robots.units import KheperaUnits, unicycle_to_wheels
+from robots.model import KheperaModel
 
 FAST = KheperaConfig(reply_timeout=0.3, reconnect_initial=0.02, reconnect_max=0.1)
 
@@ -64,7 +64,7 @@ def test_version_and_banner_survived(robot: Khepera) -> None:
 
 def test_set_speed_sends_quantised_wheel_speeds(robot: Khepera, emulator: KheperaEmulator) -> None:
     sent = robot.set_speed(0.1, 0.5)
-    expected = tuple(int(w) for w in unicycle_to_wheels(0.1, 0.5))
+    expected = tuple(KheperaModel().wheel_commands(0.1, 0.5, feedback=False)[0][0].tolist())
     assert sent == expected == last_args(emulator, "D")
     # saturation: never beyond the paper's 40 cm/s however fast the controller asks
     fast = robot.set_speed(5.0, 0.0)
@@ -73,7 +73,7 @@ def test_set_speed_sends_quantised_wheel_speeds(robot: Khepera, emulator: Kheper
 
 def test_read_speeds_follows_the_command(robot: Khepera, emulator: KheperaEmulator) -> None:
     robot.set_wheel_speeds(12, -6)
-    unit = KheperaUnits().speed_unit_mps
+    unit = KheperaModel().speed_unit_mps
     expected = pytest.approx((12 * unit, -6 * unit))
     # the emulated motors accelerate at a few units per 10 ms: poll (generously) until there
     deadline = time.monotonic() + 10.0
@@ -97,7 +97,7 @@ def test_encoders_unwrap_the_32_bit_counters(robot: Khepera, emulator: KheperaEm
     first = robot.read_encoders()
     emulator.world.set_counters(emulator.index, -(2**31) + 600, 2**31 - 1200)  # both wrapped
     second = robot.read_encoders()
-    mpp = KheperaUnits().metres_per_pulse
+    mpp = KheperaModel().metres_per_pulse
     assert second[0] - first[0] == pytest.approx(1200 * mpp)
     assert second[1] - first[1] == pytest.approx(-2400 * mpp)
 
@@ -161,7 +161,7 @@ def test_any_velocity_reaches_the_robot_as_the_units_law_says(v: float, omega: f
     with KheperaEmulator() as emu, Khepera(emu.path, FAST) as k:
         sent = k.set_speed(v, omega)
         got = emu.received[-1].args
-    assert got == sent == tuple(int(w) for w in unicycle_to_wheels(v, omega))
+    assert got == sent == tuple(KheperaModel().wheel_commands(v, omega, feedback=False)[0][0].tolist())
     assert all(abs(w) <= 127 for w in got)
 
 
@@ -202,7 +202,7 @@ def test_contract_drive_read_and_stop(any_robot: Khepera) -> None:
     any_robot.reset_encoders()
     assert any_robot.read_encoders() == (0.0, 0.0)
     any_robot.set_wheel_speeds(1, 1)
-    unit = any_robot.config.units.speed_unit_mps
+    unit = any_robot.config.model.speed_unit_mps
     speeds = any_robot.read_speeds()
     assert all(0.0 <= s <= unit for s in speeds)
     any_robot.stop()

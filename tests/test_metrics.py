@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control import metrics
+from robots.model import KheperaModel
 
 D, R = 0.25, 0.30
 
@@ -62,7 +63,7 @@ def test_empty_and_single_robot() -> None:
 def test_min_distance_flags_a_collision_and_works_in_3d() -> None:
     p = np.array([[0.0, 0.0, 0.0], [0.0, 0.05, 0.0], [1.0, 1.0, 1.0]])
     assert metrics.min_distance(p) == pytest.approx(0.05)
-    assert metrics.min_distance(p) < metrics.ROBOT_DIAMETER
+    assert metrics.min_distance(p) < KheperaModel().diameter_m
 
 
 def test_centroid_distance() -> None:

@@ -12,8 +12,9 @@ from hypothesis import strategies as st
 from control import olfati
 from control.errors import ConfigError
 from control.interface import Obstacles, Rendezvous
-from control.simulator import World, random_headings, random_start, simulate
+from control.simulator import Mission, random_headings, random_start, simulate
 from control.vehicles import SingleIntegrator, Unicycle
+from robots.model import KheperaModel
 
 P = olfati.OlfatiParams()
 
@@ -89,16 +90,18 @@ def test_params_name_the_bad_field() -> None:
         olfati.OlfatiParams(h_alpha=1.0)
 
 
-@pytest.mark.parametrize("vehicle", [SingleIntegrator(2), Unicycle()], ids=["integrator", "unicycle"])
+@pytest.mark.parametrize(
+    "vehicle", [SingleIntegrator(2, KheperaModel().v_max), Unicycle(KheperaModel())], ids=["integrator", "unicycle"]
+)
 def test_olfati_flocks_on_paper_7(vehicle: SingleIntegrator | Unicycle) -> None:
     """Seven robots, random start in 1 m x 1 m, rendez-vous at the origin: one lattice, no collision."""
     for seed in range(3):
         rng = np.random.default_rng(seed)
         start = random_start(7, 2, 1.0, 0.08, rng)
-        world = World(rendezvous=Rendezvous(np.zeros(2)))
-        summary = simulate(olfati.OlfatiSaberController(P), vehicle, start, random_headings(7, rng), world,
-                           600, rng=rng)
+        mission = Mission(rendezvous=Rendezvous(np.zeros(2)))
+        summary = simulate(olfati.OlfatiSaberController(P), vehicle, start, random_headings(7, rng), mission,
+                           600, rng=rng, collision_distance=KheperaModel().diameter_m)
         assert summary.final.components == 1
-        assert summary.min_distance >= 0.07
+        assert summary.min_distance >= KheperaModel().diameter_m
         assert summary.final.deviation_energy_normalized <= 0.01
         assert summary.convergence_time is not None and summary.convergence_time <= 60.0

@@ -15,7 +15,7 @@ from flocklab.cli import main
 from robots.emulator import EmulatorFleet
 from robots.emulator_config import EmulatorConfig
 from robots.khepera import Khepera
-from robots.units import unicycle_to_wheels
+from robots.model import KheperaModel
 
 FLOCKLAB = Path(sys.executable).with_name("flocklab")
 
@@ -91,7 +91,7 @@ def test_drive_then_stop(emulators: EmulatorFleet, capsys: pytest.CaptureFixture
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "stop confirmed" in out
-    left, right = (int(w) for w in unicycle_to_wheels(0.1, 0.4))
+    left, right = KheperaModel().wheel_commands(0.1, 0.4, feedback=False)[0][0].tolist()
     wheels = [r.args for r in emu.received if r.letter == "D"]
     assert wheels.count((left, right)) == 5  # 0.4 s at 80 ms
     assert wheels[-1] == (0, 0)

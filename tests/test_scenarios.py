@@ -12,9 +12,11 @@ import pytest
 
 from control.fleet import NSBFleetController
 from control.interface import Obstacles, Rendezvous, TaskKind
-from control.metrics import ROBOT_DIAMETER
 from control.params import NSBParams
 from flocklab import scenario as scen
+from robots.model import KheperaModel
+
+ROBOT_DIAMETER = KheperaModel().diameter_m
 
 SEEDS = range(20)
 

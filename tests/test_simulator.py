@@ -1,4 +1,4 @@
-"""The kinematic world: clock, determinism, measurement noise and delay, tick data, start areas."""
+"""The kinematic simulation: clock, determinism, measurement noise and delay, tick data, start areas."""
 
 from __future__ import annotations
 
@@ -10,8 +10,11 @@ from control.interface import ControlOutput, Obstacles, Rendezvous
 from control.metrics import components
 from control.noise import MeasurementNoise, Sensor, ball_samples
 from control.olfati import OlfatiParams, OlfatiSaberController
-from control.simulator import SimClock, World, random_headings, random_start, run, simulate
+from control.simulator import Mission, SimClock, random_headings, random_start, run, simulate
 from control.vehicles import SingleIntegrator, Unicycle
+from robots.model import KheperaModel
+
+MODEL = KheperaModel()
 
 
 class ConstantVelocity:
@@ -38,7 +41,7 @@ def test_clock_counts_ticks_without_drift() -> None:
 def test_ticks_carry_state_commands_and_metrics() -> None:
     ctl = ConstantVelocity(np.array([0.1, 0.0]))
     start = np.array([[0.0, 0.0], [0.25, 0.0]])
-    ticks = list(run(ctl, SingleIntegrator(2), start, None, World(), 5))
+    ticks = list(run(ctl, SingleIntegrator(2, MODEL.v_max), start, None, Mission(), 5))
     assert [t.step for t in ticks] == list(range(5))
     assert [t.t for t in ticks] == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
     np.testing.assert_allclose(ticks[-1].positions, start + [0.04, 0.0])
@@ -52,7 +55,7 @@ def test_ticks_carry_state_commands_and_metrics() -> None:
 
 def test_unicycle_ticks_command_v_omega() -> None:
     ctl = ConstantVelocity(np.array([0.0, 0.1]))
-    ticks = list(run(ctl, Unicycle(), np.zeros((3, 2)) + [[0, 0], [1, 0], [2, 0]], np.zeros(3), World(), 30))
+    ticks = list(run(ctl, Unicycle(MODEL), np.zeros((3, 2)) + [[0, 0], [1, 0], [2, 0]], np.zeros(3), Mission(), 30))
     assert ticks[0].command.shape == (3, 2)
     assert ticks[0].command[0, 1] > 0  # turns left toward +y
     assert ticks[-1].positions[0, 1] > 0.05
@@ -82,8 +85,8 @@ def test_delay_hands_over_the_measurement_of_k_ticks_ago() -> None:
 def _noisy_run(seed: int) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     start = random_start(7, 2, 1.0, 0.08, rng)
-    world = World(rendezvous=Rendezvous(np.zeros(2)), noise=MeasurementNoise.lab(delay_ticks=1))
-    ticks = run(OlfatiSaberController(OlfatiParams()), Unicycle(), start, random_headings(7, rng), world,
+    mission = Mission(rendezvous=Rendezvous(np.zeros(2)), noise=MeasurementNoise.lab(delay_ticks=1))
+    ticks = run(OlfatiSaberController(OlfatiParams()), Unicycle(MODEL), start, random_headings(7, rng), mission,
                 50, rng=rng)
     return [t.positions for t in ticks]
 
@@ -98,9 +101,9 @@ def test_a_run_is_deterministic_given_its_seed() -> None:
 def test_simulate_summarises_and_reports_progress() -> None:
     calls: list[tuple[int, int]] = []
     start = np.array([[0.0, 0.0], [0.05, 0.0], [1.0, 0.0]])
-    summary = simulate(ConstantVelocity(np.zeros(2)), SingleIntegrator(2), start, None,
-                       World(rendezvous=Rendezvous(np.array([0.0, 0.0]))), 4,
-                       progress=lambda done, total: calls.append((done, total)))
+    summary = simulate(ConstantVelocity(np.zeros(2)), SingleIntegrator(2, MODEL.v_max), start, None,
+                       Mission(rendezvous=Rendezvous(np.array([0.0, 0.0]))), 4,
+                       collision_distance=MODEL.diameter_m, progress=lambda done, total: calls.append((done, total)))
     assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert summary.collision_ticks == 4 and summary.min_distance == pytest.approx(0.05)
     assert summary.final.components == 2 and summary.max_components == 2
@@ -124,13 +127,13 @@ def test_random_start_respects_the_spacing_and_the_area() -> None:
 def test_run_rejects_bad_shapes() -> None:
     ctl = ConstantVelocity(np.zeros(2))
     with pytest.raises(ConfigError, match="positions"):
-        list(run(ctl, Unicycle(), np.zeros((3, 3)), None, World(), 1))
+        list(run(ctl, Unicycle(MODEL), np.zeros((3, 3)), None, Mission(), 1))
     with pytest.raises(ConfigError, match="headings"):
-        list(run(ctl, Unicycle(), np.zeros((3, 2)), np.zeros(2), World(), 1))
+        list(run(ctl, Unicycle(MODEL), np.zeros((3, 2)), np.zeros(2), Mission(), 1))
     with pytest.raises(ConfigError, match="steps"):
-        simulate(ctl, Unicycle(), np.zeros((3, 2)), None, World(), 0)
-    with pytest.raises(ConfigError, match="World.dt"):
-        World(dt=-1.0)
+        simulate(ctl, Unicycle(MODEL), np.zeros((3, 2)), None, Mission(), 0, collision_distance=0.07)
+    with pytest.raises(ConfigError, match="Mission.dt"):
+        Mission(dt=-1.0)
     assert Obstacles.none(2).positions.shape == (0, 2)
 
 

@@ -1,4 +1,5 @@
-"""Vehicle models: saturation, wheel-speed quantisation, heading controllers, integration."""
+"""Vehicle models: heading controllers and integrators, driving the injected Khepera model
+(saturation, wheel-speed grid with carried error, arc step)."""
 
 from __future__ import annotations
 
@@ -10,19 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control.errors import ConfigError
-from control.vehicles import (
-    KHEPERA_SPEED_UNIT,
-    HeadingMode,
-    SingleIntegrator,
-    Unicycle,
-    VehicleLimits,
-    body_velocity,
-    quantise_unicycle,
-    saturate_norm,
-    wheel_speeds,
-)
+from control.vehicles import HeadingMode, SingleIntegrator, Unicycle, WheelPlant, saturate_norm
+from robots.errors import RobotConfigError
+from robots.model import KheperaModel
 
-LIMITS = VehicleLimits()
+MODEL = KheperaModel()
+STEP = MODEL.speed_unit_mps
+MAX_SPEED = MODEL.v_max
 
 
 def physical(low: float, high: float) -> st.SearchStrategy[float]:
@@ -34,67 +29,61 @@ speeds = physical(-2.0, 2.0)
 rates = physical(-10.0, 10.0)
 
 
+def quantise(v: float, omega: float) -> tuple[np.ndarray, np.ndarray]:
+    """The model's grid point for one request, without carried error, as (v, omega)."""
+    wheels, _ = MODEL.wheel_commands(np.array([v]), np.array([omega]), feedback=False)
+    return MODEL.body_velocity(wheels)
+
+
 def test_paper_limits_and_grid() -> None:
-    assert LIMITS.max_speed == pytest.approx(0.40)
-    assert LIMITS.max_turn_rate == pytest.approx(math.radians(100))
-    assert KHEPERA_SPEED_UNIT == pytest.approx(8.333e-3, rel=1e-3)
+    assert MODEL.v_max == pytest.approx(0.40)
+    assert MODEL.omega_max == pytest.approx(math.radians(100))
+    assert STEP == pytest.approx(8.333e-3, rel=1e-3)
     # The paper's 0.8 cm/s and 9 deg/s: one wheel step, and one step of wheel difference.
-    assert math.degrees(LIMITS.wheel_step / LIMITS.wheel_base) == pytest.approx(9.0, abs=0.05)
-    assert LIMITS.max_sum_steps == 96 and LIMITS.max_diff_steps == 11
+    assert math.degrees(STEP / MODEL.wheel_base_m) == pytest.approx(9.0, abs=0.05)
+    assert MODEL.max_sum_steps == 96 and MODEL.max_diff_steps == 11
 
 
-@settings(max_examples=200)
+def test_the_khepera_model_is_a_wheel_plant() -> None:
+    plant: WheelPlant = MODEL
+    assert isinstance(Unicycle(plant).plant, KheperaModel)
+
+
+@settings(max_examples=200, deadline=None)
 @given(v=speeds, omega=rates)
 def test_quantised_command_is_within_limits_and_on_the_wheel_grid(v: float, omega: float) -> None:
-    qv, qw = quantise_unicycle(np.array([v]), np.array([omega]), LIMITS)
-    assert abs(qv[0]) <= LIMITS.max_speed + 1e-12
-    assert abs(qw[0]) <= LIMITS.max_turn_rate + 1e-12
-    left, right = wheel_speeds(qv, qw, LIMITS.wheel_base)
-    for wheel in (left[0], right[0]):
-        steps = wheel / LIMITS.wheel_step
+    qv, qw = quantise(v, omega)
+    assert abs(qv[0]) <= MODEL.v_max + 1e-12
+    assert abs(qw[0]) <= MODEL.omega_max + 1e-12
+    half = 0.5 * MODEL.wheel_base_m * qw
+    for wheel in (qv - half, qv + half):
+        steps = wheel[0] / STEP
         assert steps == pytest.approx(round(steps), abs=1e-9)
 
 
-@settings(max_examples=200)
+@settings(max_examples=200, deadline=None)
 @given(v=physical(-0.4, 0.4), omega=physical(-1.7, 1.7))
 def test_quantisation_error_is_bounded_and_idempotent(v: float, omega: float) -> None:
-    qv, qw = quantise_unicycle(np.array([v]), np.array([omega]), LIMITS)
-    s = LIMITS.wheel_step
+    qv, qw = quantise(v, omega)
     # Turn rate to half a difference step; speed to one wheel step, or the clip at max speed.
-    assert abs(qw[0] - omega) <= 0.5 * s / LIMITS.wheel_base + 1e-12
-    assert abs(qv[0] - v) <= s + 1e-12
-    again = quantise_unicycle(qv, qw, LIMITS)
+    assert abs(qw[0] - omega) <= 0.5 * STEP / MODEL.wheel_base_m + 1e-12
+    assert abs(qv[0] - v) <= STEP + 1e-12
+    again = quantise(float(qv[0]), float(qw[0]))
     np.testing.assert_allclose(again, (qv, qw), atol=1e-12)
-
-
-@settings(max_examples=100)
-@given(v=speeds, omega=rates, base=st.floats(0.02, 0.2))
-def test_wheel_speeds_round_trip(v: float, omega: float, base: float) -> None:
-    left, right = wheel_speeds(np.array([v]), np.array([omega]), base)
-    back_v, back_w = body_velocity(left, right, base)
-    assert back_v[0] == pytest.approx(v, abs=1e-12)
-    assert back_w[0] == pytest.approx(omega, abs=1e-9)
-
-
-def test_no_quantisation_when_the_step_is_zero() -> None:
-    limits = VehicleLimits(wheel_step=0.0)
-    qv, qw = quantise_unicycle(np.array([0.1234, 0.9]), np.array([0.01, -5.0]), limits)
-    np.testing.assert_allclose(qv, [0.1234, 0.4])
-    np.testing.assert_allclose(qw, [0.01, -limits.max_turn_rate])
 
 
 @settings(max_examples=100)
 @given(u=st.lists(physical(-3.0, 3.0), min_size=3, max_size=3))
 def test_integrator_saturates_the_norm_and_keeps_direction(u: list[float]) -> None:
     vel = np.array([u])
-    out, residual = SingleIntegrator(3).command(vel, np.zeros(1))
+    out, residual = SingleIntegrator(3, MAX_SPEED).command(vel, np.zeros(1))
     assert residual.shape == (1, 0)
     norm = np.linalg.norm(out)
-    assert norm <= LIMITS.max_speed + 1e-12
+    assert norm <= MAX_SPEED + 1e-12
     if np.linalg.norm(vel) > 1e-9:
         cos = float(out[0] @ vel[0]) / (norm * np.linalg.norm(vel))
         assert cos == pytest.approx(1.0, abs=1e-9)
-    if np.linalg.norm(vel) <= LIMITS.max_speed:
+    if np.linalg.norm(vel) <= MAX_SPEED:
         np.testing.assert_allclose(out, vel)
 
 
@@ -105,64 +94,68 @@ def test_saturate_norm_of_zero_is_zero_and_empty_stays_empty() -> None:
 
 def test_look_ahead_point_moves_with_the_desired_velocity() -> None:
     """Feedback linearisation: unsaturated, unquantised, the point ahead moves with exactly u."""
-    car = Unicycle(VehicleLimits(wheel_step=0.0, max_turn_rate=100.0), HeadingMode.LOOK_AHEAD, 0.05)
+    car = Unicycle(MODEL, HeadingMode.LOOK_AHEAD, 0.05)
     rng = np.random.default_rng(1)
     theta = rng.uniform(-np.pi, np.pi, 20)
     u = rng.uniform(-0.2, 0.2, (20, 2))
-    cmd, _ = car.command(u, theta)
-    v, w = cmd[:, 0], cmd[:, 1]
+    v, w = car.heading_control(u, theta)
     point_velocity = np.stack([v * np.cos(theta) - 0.05 * w * np.sin(theta),
                                v * np.sin(theta) + 0.05 * w * np.cos(theta)], axis=1)
     np.testing.assert_allclose(point_velocity, u, atol=1e-12)
 
 
 def test_turn_in_place_turns_first_then_drives() -> None:
-    car = Unicycle(VehicleLimits(wheel_step=0.0), HeadingMode.TURN_IN_PLACE, heading_gain=1.0, reverse=False)
-    cmd, _ = car.command(np.array([[0.0, 0.2], [0.2, 0.0], [0.0, 0.0], [-0.2, 0.0]]), np.zeros(4))
-    assert cmd[0, 0] == pytest.approx(0.0, abs=1e-12)  # u across the heading: no forward speed
-    assert cmd[0, 1] == pytest.approx(math.pi / 2)  # turns toward it
-    assert cmd[3, 1] == pytest.approx(LIMITS.max_turn_rate)  # a half turn, saturated
-    np.testing.assert_allclose(cmd[1], [0.2, 0.0])  # aligned: drives, no turn
-    np.testing.assert_allclose(cmd[2], [0.0, 0.0])  # no desired velocity: stands still
+    car = Unicycle(MODEL, HeadingMode.TURN_IN_PLACE, heading_gain=1.0, reverse=False)
+    u = np.array([[0.0, 0.2], [0.2, 0.0], [0.0, 0.0], [-0.2, 0.0]])
+    v, w = car.heading_control(u, np.zeros(4))
+    assert v[0] == pytest.approx(0.0, abs=1e-12)  # u across the heading: no forward speed
+    assert w[0] == pytest.approx(math.pi / 2)  # turns toward it
+    assert w[3] == pytest.approx(math.pi)  # a half turn...
+    cmd, _ = car.command(u, np.zeros(4))
+    assert cmd[3, 1] == pytest.approx(MODEL.omega_max, abs=0.5 * MODEL.omega_unit_radps)  # ...saturated
+    np.testing.assert_allclose([v[1], w[1]], [0.2, 0.0])  # aligned: drives, no turn
+    np.testing.assert_allclose([v[2], w[2]], [0.0, 0.0])  # no desired velocity: stands still
+    np.testing.assert_allclose(cmd[2], [0.0, 0.0])
 
 
 def test_turn_in_place_reverses_when_backwards_is_closer() -> None:
-    car = Unicycle(VehicleLimits(wheel_step=0.0), HeadingMode.TURN_IN_PLACE, heading_gain=2.0)
-    cmd, _ = car.command(np.array([[-0.2, 0.02]]), np.zeros(1))
-    assert cmd[0, 0] == pytest.approx(-0.2)
-    assert abs(cmd[0, 1]) < 0.2  # a small correction, not a half turn
+    car = Unicycle(MODEL, HeadingMode.TURN_IN_PLACE, heading_gain=2.0)
+    v, w = car.heading_control(np.array([[-0.2, 0.02]]), np.zeros(1))
+    assert v[0] == pytest.approx(-0.2)
+    assert abs(w[0]) < 0.2  # a small correction, not a half turn
 
 
-@settings(max_examples=50)
+@settings(max_examples=50, deadline=None)
 @given(u=st.lists(physical(-0.6, 0.6), min_size=2, max_size=2), theta=physical(-3.1, 3.1))
 def test_unicycle_commands_are_on_the_grid_and_within_limits_with_feedback(u: list[float], theta: float) -> None:
-    car = Unicycle()
+    car = Unicycle(MODEL)
     residual = None
     for _ in range(5):
         cmd, residual = car.command(np.array([u]), np.array([theta]), residual)
-        assert abs(cmd[0, 0]) <= LIMITS.max_speed + 1e-12 and abs(cmd[0, 1]) <= LIMITS.max_turn_rate + 1e-12
-        for wheel in wheel_speeds(cmd[:, 0], cmd[:, 1], LIMITS.wheel_base):
-            assert wheel[0] / LIMITS.wheel_step == pytest.approx(round(wheel[0] / LIMITS.wheel_step), abs=1e-9)
-        assert np.all(np.abs(residual) <= LIMITS.wheel_step + 1e-15)
+        assert abs(cmd[0, 0]) <= MODEL.v_max + 1e-12 and abs(cmd[0, 1]) <= MODEL.omega_max + 1e-12
+        half = 0.5 * MODEL.wheel_base_m * cmd[:, 1]
+        for wheel in (cmd[:, 0] - half, cmd[:, 0] + half):
+            assert wheel[0] / STEP == pytest.approx(round(wheel[0] / STEP), abs=1e-9)
+        assert np.all(np.abs(residual) <= STEP + 1e-15)
 
 
 def test_error_feedback_delivers_speeds_below_one_wheel_step_on_average() -> None:
     """2 mm/s straight ahead: a quarter of a wheel step, zero without feedback."""
     u = np.array([[0.002, 0.0]])
-    plain = Unicycle(dither=False)
+    plain = Unicycle(MODEL, dither=False)
     assert np.all(plain.command(u, np.zeros(1))[0] == 0.0)
-    car = Unicycle()
+    car = Unicycle(MODEL)
     residual = None
     speeds = []
     for _ in range(400):
         cmd, residual = car.command(u, np.zeros(1), residual)
         speeds.append(cmd[0, 0])
     assert np.mean(speeds) == pytest.approx(0.002, abs=2e-5)
-    assert set(np.round(np.array(speeds) / LIMITS.wheel_step, 9)) <= {0.0, 1.0}
+    assert set(np.round(np.array(speeds) / STEP, 9)) <= {0.0, 1.0}
 
 
 def test_unicycle_integration_is_exact_on_circles_and_lines() -> None:
-    car = Unicycle()
+    car = Unicycle(MODEL)
     p = np.zeros((2, 2))
     h = np.array([0.0, np.pi / 2])
     cmd = np.array([[0.1, 0.0], [0.1, 0.5]])
@@ -181,18 +174,20 @@ def test_unicycle_integration_is_exact_on_circles_and_lines() -> None:
 
 @pytest.mark.parametrize(
     ("kwargs", "name"),
-    [({"max_speed": 0.0}, "max_speed"), ({"max_turn_rate": -1.0}, "max_turn_rate"),
-     ({"wheel_base": float("nan")}, "wheel_base"), ({"wheel_step": -0.1}, "wheel_step")],
+    [({"v_max": 0.0}, "v_max"), ({"omega_max": -1.0}, "omega_max"),
+     ({"wheel_base_m": float("nan")}, "wheel_base_m"), ({"metres_per_pulse": -0.1}, "metres_per_pulse")],
 )
 def test_limits_name_the_bad_field(kwargs: dict[str, float], name: str) -> None:
-    with pytest.raises(ConfigError, match=name):
-        VehicleLimits(**kwargs)
+    with pytest.raises(RobotConfigError, match=name):
+        KheperaModel(**kwargs)
 
 
 def test_bad_vehicle_parameters_are_errors() -> None:
     with pytest.raises(ConfigError, match="dim"):
-        SingleIntegrator(4)
+        SingleIntegrator(4, MAX_SPEED)
+    with pytest.raises(ConfigError, match="max_speed"):
+        SingleIntegrator(2, 0.0)
     with pytest.raises(ConfigError, match="look_ahead"):
-        Unicycle(look_ahead=0.0)
+        Unicycle(MODEL, look_ahead=0.0)
     with pytest.raises(ValueError):
-        Unicycle(mode="sideways")  # type: ignore[arg-type]
+        Unicycle(MODEL, mode="sideways")  # type: ignore[arg-type]
