@@ -34,6 +34,7 @@ from calibration.errors import CalibrationError
 from calibration.files import load_camera
 from flocklab.cli import CliError
 from flocklab.progress import Progress
+from robots.model import KheperaModel
 from vision.dataset import load_dataset
 from vision.degrade import Degradations
 from vision.errors import MarkerConfigError, SourceError, VisionError
@@ -211,7 +212,7 @@ class _RerunLog:
         rec.set_time("tick", sequence=tick)
         rec.set_time("time", duration=poses.t)
         labels = [str(int(i)) for i in poses.ids]
-        rec.log("world/robots", rr.Points2D(poses.xy, labels=labels, class_ids=poses.ids, radii=0.035))
+        rec.log("world/robots", rr.Points2D(poses.xy, labels=labels, class_ids=poses.ids, radii=KheperaModel().diameter_m / 2))
         vec = self.heading_m * np.column_stack([np.cos(poses.theta), np.sin(poses.theta)])
         rec.log("world/headings", rr.Arrows2D(vectors=vec, origins=poses.xy, class_ids=poses.ids))
         dis = poses.health.disagreement_m
