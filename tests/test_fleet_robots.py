@@ -292,3 +292,28 @@ def test_soak_30_robots_with_faults_on_a_third() -> None:
             [r.args for r in e.received if r.letter == "D"][-1] == (0, 0) for e in emulators
         )
         assert all(e.error is None for e in emulators)
+
+
+def test_send_carries_the_rounding_error_and_direct_wheels_clear_it(emulators: EmulatorFleet) -> None:
+    """2 mm/s is a quarter wheel step: the carry makes every fourth tick or so a one-unit step, as
+    the simulator's model does; wheel speeds sent directly start the carry afresh."""
+    model = KheperaModel()
+    n = len(emulators)
+    v, omega = np.full(n, 0.002), np.zeros(n)
+    with Fleet(emulators.paths, CONFIG) as fleet:
+        since = [emu.mark() for emu in emulators]
+        carry = None
+        expected = []
+        for _ in range(6):
+            wheels, carry = model.wheel_commands(v, omega, carry)
+            expected.append(tuple(wheels[0].tolist()))
+            fleet.send(v, omega)
+            wait_all(emulators, expected[-1], since=since)
+            since = [emu.mark() for emu in emulators]
+        assert any(w != (0, 0) for w in expected)
+        fleet.send_wheel_speeds(np.zeros((n, 2), dtype=int))
+        wait_all(emulators, (0, 0), since=since)
+        since = [emu.mark() for emu in emulators]
+        fleet.send(v, omega)  # a fresh carry: 2 mm/s alone rounds to a stop
+        wait_all(emulators, (0, 0), since=since)
+        assert all(d_args(emu, since[k])[0] == (0, 0) for k, emu in enumerate(emulators))
