@@ -250,25 +250,29 @@ class KheperaModel:
         d_max = self.max_diff_steps
         diff = min(max(round(omega / (s / b)), -d_max), d_max)  # round: half to even, like rint
         total = 2 * round((v / (0.5 * s) - diff) / 2.0) + diff
-        s_max = min(self.max_sum_steps - (self.max_sum_steps - diff) % 2, 2 * self.max_units - abs(diff))
+        by_speed = self.max_sum_steps - (self.max_sum_steps - diff) % 2
+        s_max = min(by_speed, 2 * self.max_units - abs(diff))
         total = min(max(total, -s_max), s_max)
         n_left, n_right = (total - diff) // 2, (total + diff) // 2
         if not feedback:
             return (n_left, n_right), (0.0, 0.0)
-        new_carry = tuple(min(max(want - got * s, -s), s) for want, got in ((left, n_left), (right, n_right)))
-        return (n_left, n_right), (new_carry[0], new_carry[1])
+        carry_left = min(max(left - n_left * s, -s), s)
+        carry_right = min(max(right - n_right * s, -s), s)
+        return (n_left, n_right), (carry_left, carry_right)
 
     def _saturate_one(self, v: float, omega: float) -> tuple[float, float]:
         """:meth:`saturate` for one robot, plainly."""
         if self.saturation == "clip":
-            return min(max(v, -self.v_max), self.v_max), min(max(omega, -self.omega_max), self.omega_max)
+            v = min(max(v, -self.v_max), self.v_max)
+            return v, min(max(omega, -self.omega_max), self.omega_max)
         factor = 1.0 / max(abs(v) / self.v_max, abs(omega) / self.omega_max, 1.0)
         return v * factor, omega * factor
 
     def body_velocity(self, wheels: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """``(v, omega)`` in m/s and rad/s of wheel speeds ``(N, 2)`` (left, right), speed units."""
         metres = np.asarray(wheels, dtype=np.float64).reshape(-1, 2) * self.speed_unit_mps
-        return 0.5 * (metres[:, 0] + metres[:, 1]), (metres[:, 1] - metres[:, 0]) / self.wheel_base_m
+        left, right = metres[:, 0], metres[:, 1]
+        return 0.5 * (left + right), (right - left) / self.wheel_base_m
 
     # -- motion ---------------------------------------------------------------------------------
 
