@@ -13,7 +13,7 @@ from robots.emulator_config import EmulatorConfig, Faults
 from robots.errors import PortError, RobotConfigError, RobotError
 from robots.fleet import Fleet, FleetConfig, RobotHealth, Ticker, TickDelivery
 from robots.khepera import KheperaConfig
-from robots.units import unicycle_to_wheels
+from robots.model import KheperaModel
 
 ROBOT = KheperaConfig(reply_timeout=0.1, retries=1, reconnect_initial=0.02, reconnect_max=0.1)
 # A generous period: under a loaded test machine the healthy robots still answer well within it.
@@ -52,12 +52,12 @@ def run_ticks(fleet: Fleet, ticks: int, v: np.ndarray, omega: np.ndarray) -> lis
 def test_every_robot_gets_its_own_command(emulators: EmulatorFleet) -> None:
     v = np.linspace(0.0, 0.2, len(emulators))
     omega = np.linspace(-0.5, 0.5, len(emulators))
-    left, right = unicycle_to_wheels(v, omega)
+    wheels_first, _ = KheperaModel().wheel_commands(v, omega)  # the first tick carries nothing
     with Fleet(emulators.paths, CONFIG) as fleet:
         tick = fleet.send(v, omega)
         assert tick == 0
         for k, emu in enumerate(emulators):
-            expected = (int(left[k]), int(right[k]))
+            expected = (int(wheels_first[k, 0]), int(wheels_first[k, 1]))
             assert emu.wait_for(lambda r: r.args == expected and r.letter == "D", 10.0)
         wheels = np.array([[3, 4]] * len(emulators))
         assert fleet.send_wheel_speeds(wheels) == 1
@@ -292,3 +292,28 @@ def test_soak_30_robots_with_faults_on_a_third() -> None:
             [r.args for r in e.received if r.letter == "D"][-1] == (0, 0) for e in emulators
         )
         assert all(e.error is None for e in emulators)
+
+
+def test_send_carries_the_rounding_error_and_direct_wheels_clear_it(emulators: EmulatorFleet) -> None:
+    """2 mm/s is a quarter wheel step: the carry makes every fourth tick or so a one-unit step, as
+    the simulator's model does; wheel speeds sent directly start the carry afresh."""
+    model = KheperaModel()
+    n = len(emulators)
+    v, omega = np.full(n, 0.002), np.zeros(n)
+    with Fleet(emulators.paths, CONFIG) as fleet:
+        since = [emu.mark() for emu in emulators]
+        carry = None
+        expected = []
+        for _ in range(6):
+            wheels, carry = model.wheel_commands(v, omega, carry)
+            expected.append(tuple(wheels[0].tolist()))
+            fleet.send(v, omega)
+            wait_all(emulators, expected[-1], since=since)
+            since = [emu.mark() for emu in emulators]
+        assert any(w != (0, 0) for w in expected)
+        fleet.send_wheel_speeds(np.zeros((n, 2), dtype=int))
+        wait_all(emulators, (0, 0), since=since)
+        since = [emu.mark() for emu in emulators]
+        fleet.send(v, omega)  # a fresh carry: 2 mm/s alone rounds to a stop
+        wait_all(emulators, (0, 0), since=since)
+        assert all(d_args(emu, since[k])[0] == (0, 0) for k, emu in enumerate(emulators))
