@@ -11,7 +11,6 @@ Frames and units: world frame, metres, seconds, radians.
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Callable, Iterator
@@ -267,80 +266,3 @@ def simulate(
         final_positions=tick.positions,
         final_headings=tick.headings,
     )
-
-
-def random_start(
-    n: int,
-    dim: int,
-    side: float,
-    min_spacing: float,
-    rng: np.random.Generator | int | None = None,
-    centre: np.ndarray | None = None,
-    *,
-    reach: float | None = None,
-) -> np.ndarray:
-    """``(n, dim)`` random positions in a square (cube) of ``side`` metres, pairwise >= ``min_spacing``.
-
-    Dart throwing: candidates are drawn uniformly and kept when no kept point lies closer than
-    ``min_spacing``, looked up in a hash grid of cells of that size, so each candidate costs O(1)
-    and the whole draw O(n). With ``reach`` (metres), a candidate after the first is kept only
-    when some kept point also lies closer than ``reach``: the start's graph of that range is then
-    connected (a random connected start, grown from the first point). Raises
-    :class:`ConfigError` when ``200 n + 1000`` candidates did not place ``n`` robots (the area is
-    too small for them).
-    """
-    if reach is not None and not reach > min_spacing:
-        raise ConfigError(f"start reach {reach!r} m must exceed the minimum spacing {min_spacing} m")
-    rng = np.random.default_rng(rng)
-    c = np.zeros(dim) if centre is None else np.asarray(centre, dtype=float)
-    kept = np.empty((n, dim))
-    spacing_grid = _PointGrid(min_spacing, dim)
-    reach_grid = _PointGrid(reach, dim) if reach is not None else None
-    count = 0
-    budget = 200 * n + 1000
-    while count < n and budget > 0:
-        batch = rng.uniform(-side / 2, side / 2, size=(min(budget, 4 * (n - count) + 16), dim))
-        budget -= len(batch)
-        for candidate in batch:
-            if spacing_grid.any_within(kept, candidate):
-                continue
-            if reach_grid is not None and count > 0 and not reach_grid.any_within(kept, candidate):
-                continue
-            kept[count] = candidate
-            spacing_grid.add(candidate, count)
-            if reach_grid is not None:
-                reach_grid.add(candidate, count)
-            count += 1
-            if count == n:
-                break
-    if count < n:
-        raise ConfigError(
-            f"cannot place {n} robots {min_spacing} m apart in a {side} m start area: enlarge it"
-        )
-    return kept + c
-
-
-class _PointGrid:
-    """A hash grid of kept points with cells of ``size`` metres: "is any kept point closer than
-    ``size`` to this one?" in O(1)."""
-
-    def __init__(self, size: float, dim: int) -> None:
-        self.size = float(size)
-        self.cells: dict[tuple[int, ...], list[int]] = {}
-        self.offsets = list(itertools.product((-1, 0, 1), repeat=dim))
-
-    def _key(self, point: np.ndarray) -> tuple[int, ...]:
-        return tuple(int(k) for k in np.floor(point / self.size))
-
-    def any_within(self, kept: np.ndarray, point: np.ndarray) -> bool:
-        key = self._key(point)
-        near = [j for off in self.offsets for j in self.cells.get(tuple(k + o for k, o in zip(key, off)), ())]
-        return bool(near) and bool(np.min(np.sum((kept[near] - point) ** 2, axis=1)) < self.size**2)
-
-    def add(self, point: np.ndarray, index: int) -> None:
-        self.cells.setdefault(self._key(point), []).append(index)
-
-
-def random_headings(n: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
-    """``(n,)`` headings uniform in ``[-pi, pi)``, radians."""
-    return np.random.default_rng(rng).uniform(-np.pi, np.pi, size=n)

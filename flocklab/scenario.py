@@ -25,7 +25,8 @@ from control.metrics import ROBOT_DIAMETER
 from control.noise import MeasurementNoise
 from control.olfati import OlfatiParams, OlfatiSaberController
 from control.params import NSBParams
-from control.simulator import RunSummary, World, random_headings, random_start, simulate
+from control.placement import random_headings, random_start
+from control.simulator import RunSummary, World, simulate
 from control.vehicles import HeadingMode, SingleIntegrator, Unicycle, Vehicle, VehicleLimits
 
 VEHICLES = ("integrator", "unicycle")

@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from control import olfati
 from control.errors import ConfigError
 from control.interface import Obstacles, Rendezvous
-from control.simulator import World, random_headings, random_start, simulate
+from control.placement import random_headings, random_start
+from control.simulator import World, simulate
 from control.vehicles import SingleIntegrator, Unicycle
 
 P = olfati.OlfatiParams()

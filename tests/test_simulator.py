@@ -1,4 +1,4 @@
-"""The kinematic world: clock, determinism, measurement noise and delay, tick data, start areas."""
+"""The kinematic world: clock, determinism, measurement noise and delay, tick data."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import pytest
 
 from control.errors import ConfigError
 from control.interface import ControlOutput, Obstacles, Rendezvous
-from control.metrics import components
 from control.noise import MeasurementNoise, Sensor, ball_samples
 from control.olfati import OlfatiParams, OlfatiSaberController
-from control.simulator import SimClock, World, random_headings, random_start, run, simulate
+from control.placement import random_headings, random_start
+from control.simulator import SimClock, World, run, simulate
 from control.vehicles import SingleIntegrator, Unicycle
 
 
@@ -108,19 +108,6 @@ def test_simulate_summarises_and_reports_progress() -> None:
     assert summary.final.centroid_to_rendezvous == pytest.approx(1.05 / 3)
 
 
-def test_random_start_respects_the_spacing_and_the_area() -> None:
-    p = random_start(50, 2, 2.67, 0.08, 5, centre=np.array([1.0, -1.0]))
-    assert p.shape == (50, 2)
-    diff = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(50)
-    assert diff.min() >= 0.08
-    assert np.all(np.abs(p - [1.0, -1.0]) <= 2.67 / 2)
-    np.testing.assert_array_equal(p, random_start(50, 2, 2.67, 0.08, 5, centre=np.array([1.0, -1.0])))
-    assert random_start(10, 3, 1.0, 0.08, 0).shape == (10, 3)
-    assert random_headings(4, 0).shape == (4,)
-    with pytest.raises(ConfigError, match="start area"):
-        random_start(100, 2, 0.3, 0.08, 0)
-
-
 def test_run_rejects_bad_shapes() -> None:
     ctl = ConstantVelocity(np.zeros(2))
     with pytest.raises(ConfigError, match="positions"):
@@ -132,20 +119,3 @@ def test_run_rejects_bad_shapes() -> None:
     with pytest.raises(ConfigError, match="World.dt"):
         World(dt=-1.0)
     assert Obstacles.none(2).positions.shape == (0, 2)
-
-
-@pytest.mark.parametrize("dim", [2, 3])
-def test_a_connected_random_start_is_connected_and_spaced(dim: int) -> None:
-    for seed in range(5):
-        start = random_start(40, dim, 1.5, 0.08, seed, reach=0.27)
-        gaps = np.linalg.norm(start[:, None] - start[None], axis=-1)[np.triu_indices(40, 1)]
-        assert gaps.min() >= 0.08
-        assert components(start, 0.27)[0] == 1
-        assert (np.abs(start) <= 0.75).all()
-    # the same seed without reach: the uniform start (typically several components at this density)
-    assert not np.array_equal(random_start(40, dim, 1.5, 0.08, 0), random_start(40, dim, 1.5, 0.08, 0, reach=0.27))
-
-
-def test_a_start_reach_below_the_spacing_is_refused() -> None:
-    with pytest.raises(ConfigError, match="reach"):
-        random_start(5, 2, 1.0, 0.08, 0, reach=0.05)
