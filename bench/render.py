@@ -24,9 +24,9 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from flocklab.scenes import random_walk  # noqa: E402
 from vision.degrade import Degradations  # noqa: E402
 from vision.markers import default_markers  # noqa: E402
-from vision.motion import random_motion  # noqa: E402
 from vision.render import Renderer  # noqa: E402
 from vision.rig import synthetic_rig  # noqa: E402
 
@@ -62,7 +62,7 @@ def main() -> None:
     for n in (7, 30):
         markers = default_markers(n)
         renderer = Renderer(markers, rng=0)
-        worlds = list(itertools.islice(random_motion(n, rng=1), args.repeats + 1))
+        worlds = list(itertools.islice(random_walk(n, rng=1), args.repeats + 1))
         it = itertools.cycle(worlds)
         for name, deg in (("none", Degradations.none()), ("realistic", Degradations.realistic())):
             rng = np.random.default_rng(2)

@@ -48,11 +48,12 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from flocklab.scenes import random_walk  # noqa: E402
 from vision.degrade import Degradations  # noqa: E402
 from vision.detect import ColourTable, detect  # noqa: E402
 from vision.frames import Frame  # noqa: E402
 from vision.markers import MarkerConfig, default_markers  # noqa: E402
-from vision.motion import circle_motion, random_motion  # noqa: E402
+from vision.motion import circle_motion  # noqa: E402
 from vision.render import Renderer  # noqa: E402
 from vision.rig import synthetic_rig  # noqa: E402
 from vision.tracker import Tracker, TrackerConfig  # noqa: E402
@@ -92,7 +93,7 @@ def speed_table(repeat: int, ticks: int) -> None:
         markers = default_markers(n)
         renderer = Renderer(markers, rng=n)
         table = ColourTable(markers.colours)
-        worlds = list(itertools.islice(random_motion(n, ids=markers.ids, speed=0.12, min_separation=0.08, rng=n), ticks))
+        worlds = list(itertools.islice(random_walk(markers.ids, speed=0.12, min_separation=0.08, rng=n), ticks))
         rng = np.random.default_rng(n)
         frames = [[Frame(renderer.render(c, w, Degradations.realistic(), rng).image, w.t, c.name, k) for c in CAMS]
                   for k, w in enumerate(worlds)]
@@ -156,7 +157,7 @@ def memory_run(n_ticks: int, n_robots: int) -> None:
 def soak(n_ticks: int, n_robots: int) -> None:
     markers = default_markers(n_robots)
     renderer = Renderer(markers, rng=2)
-    worlds = random_motion(n_robots, ids=markers.ids, speed=0.15, min_separation=0.075, rng=2)
+    worlds = random_walk(markers.ids, speed=0.15, min_separation=0.075, rng=2)
     tracker = Tracker(CAMS, markers)
     rng = np.random.default_rng(2)
     swaps = unseen = 0

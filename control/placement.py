@@ -6,6 +6,7 @@ camera runs (through the composition root) both draw their robots here. Determin
 
 Frames and units: world frame, metres, radians.
 
+>>> from control.placement import random_start
 >>> p = random_start(5, 2, (1.48, 0.88), 0.10, rng=1)
 >>> p.shape, bool(np.all(np.abs(p) <= [0.74, 0.44]))
 ((5, 2), True)

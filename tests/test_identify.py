@@ -12,16 +12,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
+from flocklab.scenes import random_scene
+
 from vision.degrade import Degradations
 from vision.detect import Blobs, ColourTable, DetectConfig, detect
 from vision.errors import VisionError
 from vision.geometry import PlaneMap, expected_pair_distance_px, markers_to_world
 from vision.identify import IdentifyConfig, Identifier
 from vision.markers import default_markers
-from vision.motion import random_placement
 from vision.render import Renderer
 from vision.rig import synthetic_rig
-from vision.world import Distractor, WorldState
+from vision.scene import Distractor, Scene
 
 MARKERS = default_markers(30)
 CAM0, CAM1 = synthetic_rig()
@@ -34,10 +35,10 @@ def renderer() -> Renderer:
     return Renderer(MARKERS, rng=0)
 
 
-def crowded_world(seed: int, distractors=()) -> WorldState:
+def crowded_world(seed: int, distractors=()) -> Scene:
     # Robots only 75 mm apart (centre to centre): 5 mm between two 70 mm bodies.
-    xy, theta = random_placement(30, min_separation=0.075, rng=seed)
-    return WorldState(0.0, MARKERS.ids, xy, theta, distractors=tuple(distractors))
+    start = random_scene(MARKERS.ids, min_separation=0.075, rng=seed)
+    return Scene(0.0, MARKERS.ids, start.xy, start.theta, distractors=tuple(distractors))
 
 
 def test_every_visible_robot_is_identified_once_in_a_crowd(renderer: Renderer) -> None:
@@ -61,7 +62,7 @@ def test_a_red_cup_and_a_red_sheet_are_not_robots(renderer: Renderer) -> None:
     red = MARKERS.paint["red"]
     cup = Distractor("cup", (-0.35, 0.05), 0.04, 0.10, red)
     sheet = Distractor("sheet", (-0.5, -0.2), 0.016, 0.0, red)  # a body-sized red disc, alone
-    world = WorldState(0.0, MARKERS.ids[:3], [[-0.6, 0.2], [-0.2, -0.3], [-0.3, 0.3]], [0.0, 1.0, 2.0],
+    world = Scene(0.0, MARKERS.ids[:3], [[-0.6, 0.2], [-0.2, -0.3], [-0.3, 0.3]], [0.0, 1.0, 2.0],
                        distractors=(cup, sheet))
     frame = renderer.render(CAM0, world, Degradations.realistic(), rng=2)
     blobs = detect(frame.image, TABLE, CFG)

@@ -12,15 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vision.errors import MarkerConfigError
-from vision.markers import (
-    DEFAULT_HUES,
-    default_markers,
-    default_markers_dict,
-    load_markers,
-    markers_from_dict,
-    markers_to_toml,
-    paint_from_hue,
-)
+from vision.marker_files import default_markers_dict, load_markers, markers_from_dict, markers_to_dict, markers_to_toml
+from vision.markers import DEFAULT_HUES, default_markers, paint_from_hue
 from vision.rig import synthetic_rig
 
 REPO = Path(__file__).resolve().parent.parent
@@ -176,3 +169,10 @@ def test_paint_defaults_to_the_hue() -> None:
     del doc["colours"]["blue"]["paint"]
     m = markers_from_dict(doc)
     assert m.paint["blue"] == paint_from_hue(240.0)
+
+
+@pytest.mark.parametrize("n", [1, 7, 30])
+def test_the_defaults_built_in_code_are_the_defaults_read_from_their_document(n: int) -> None:
+    doc = markers_to_dict(default_markers(n))
+    assert doc == default_markers_dict(n)
+    assert markers_from_dict(doc) == default_markers(n)

@@ -12,22 +12,24 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from calibration.camera import CameraModel, look_at
+from control.errors import ConfigError
+from flocklab.scenes import random_scene, random_walk
 from vision.degrade import Degradations, motion_kernel
 from vision.errors import VisionError
 from vision.markers import default_markers
-from vision.motion import circle_motion, random_motion, random_placement
+from vision.motion import circle_motion, random_motion
 from vision.raster import Discs, camera_rays, disc_coverage, draw_discs, halfplane_coverage
 from vision.render import Renderer, marker_centres
 from vision.rig import synthetic_rig
-from vision.world import Distractor, Occluder, WorldState
+from vision.scene import Distractor, Occluder, Scene
 
 MARKERS = default_markers(30)
 CAM0, CAM1 = synthetic_rig()
 
 
-def _world(xy: list[tuple[float, float]], theta: list[float], ids: list[int] | None = None, **kw: object) -> WorldState:
+def _world(xy: list[tuple[float, float]], theta: list[float], ids: list[int] | None = None, **kw: object) -> Scene:
     ids = ids if ids is not None else list(range(1, len(xy) + 1))
-    return WorldState(t=0.0, ids=np.array(ids), xy=np.array(xy, dtype=float), theta=np.array(theta), **kw)  # type: ignore[arg-type]
+    return Scene(t=0.0, ids=np.array(ids), xy=np.array(xy, dtype=float), theta=np.array(theta), **kw)  # type: ignore[arg-type]
 
 
 def _centroid(weights: np.ndarray) -> np.ndarray:
@@ -376,7 +378,7 @@ def test_rays_are_the_camera_models_inverse() -> None:
 
 
 def test_random_motion_is_smooth_inside_the_table_and_never_overlaps() -> None:
-    states = list(itertools.islice(random_motion(30, rng=7, speed=0.1), 400))
+    states = list(itertools.islice(random_walk(30, rng=7, speed=0.1), 400))
     xy = np.stack([s.xy for s in states])
     assert np.all(np.abs(xy[..., 0]) <= 0.8 - 0.06 + 1e-9) and np.all(np.abs(xy[..., 1]) <= 0.5 - 0.06 + 1e-9)
     d = np.linalg.norm(xy[:, :, None] - xy[:, None], axis=3)
@@ -386,7 +388,7 @@ def test_random_motion_is_smooth_inside_the_table_and_never_overlaps() -> None:
     assert step.max() < 0.05
     assert np.median(step) > 0.005  # they move
     assert [s.t for s in states[:3]] == pytest.approx([0.0, 0.1, 0.2])
-    again = list(itertools.islice(random_motion(30, rng=7, speed=0.1), 400))
+    again = list(itertools.islice(random_walk(30, rng=7, speed=0.1), 400))
     np.testing.assert_array_equal(np.stack([s.xy for s in again]), xy)
 
 
@@ -397,9 +399,39 @@ def test_circle_motion_heads_along_the_circle() -> None:
     np.testing.assert_allclose(np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - s0.theta))), 0.0, atol=0.01)
 
 
+def test_random_motion_starts_from_its_scene_and_carries_the_arena() -> None:
+    start = Scene(t=2.0, ids=[4, 9], xy=[[0.0, 0.0], [0.3, 0.0]], theta=[4.0, 0.0],
+                  obstacles=[[-0.3, 0.2, 0.05]], bounds=(-0.5, -0.4, 0.7, 0.4),
+                  distractors=(Distractor("cup", (0.5, -0.3), 0.04, 0.1, (40, 40, 200)),))
+    s0, s1, s2 = itertools.islice(random_motion(start, rng=3), 3)
+    np.testing.assert_array_equal(s0.xy, start.xy)
+    assert s0.theta[0] == pytest.approx(4.0 - 2 * math.pi) and [s.t for s in (s1, s2)] == pytest.approx([2.1, 2.2])
+    for s in (s1, s2):
+        assert s.ids.tolist() == [4, 9] and s.bounds == start.bounds and s.distractors == start.distractors
+        np.testing.assert_array_equal(s.obstacles, start.obstacles)
+    far = Scene(t=0.0, ids=[1], xy=[[2.0, 0.0]], theta=[0.0], bounds=(1.0, -0.5, 3.0, 0.5))
+    xy = np.stack([s.xy for s in itertools.islice(random_motion(far, speed=0.2, rng=1), 300)])
+    assert np.all((xy[1:, :, 0] >= 1.06 - 1e-9) & (xy[1:, :, 0] <= 2.94 + 1e-9))  # an arena off the origin
+    with pytest.raises(VisionError, match="bounds"):
+        next(random_motion(Scene(0.0, [1], [[0.0, 0.0]], [0.0])))
+
+
+def test_obstacles_are_drawn_as_dark_discs_of_their_clearance_radius() -> None:
+    renderer = Renderer(MARKERS, floor_texture="plain", rng=0)
+    bare = _world([(-0.5, 0.3)], [0.0])
+    with_obstacle = _world([(-0.5, 0.3)], [0.0], obstacles=[[-0.3, -0.1, 0.08]])
+    a, b = renderer.render(CAM0, bare).image, renderer.render(CAM0, with_obstacle).image
+    u, v = np.round(CAM0.world_to_image(np.array([[-0.3, -0.1, 0.0]]))[0]).astype(int)
+    assert b[v, u].max() < 60 and a[v, u].min() > 120
+    edge = CAM0.world_to_image(np.array([[-0.3 + 0.1, -0.1, 0.0], [-0.3 + 0.06, -0.1, 0.0]]))
+    (u_out, v_out), (u_in, v_in) = np.round(edge).astype(int)
+    assert b[v_out, u_out].min() > 120 and b[v_in, u_in].max() < 60
+    np.testing.assert_array_equal(renderer.truth(CAM0, bare).visible, renderer.truth(CAM0, with_obstacle).visible)
+
+
 def test_placement_refuses_a_crowd() -> None:
-    with pytest.raises(VisionError, match="cannot place"):
-        random_placement(200, rng=1)
+    with pytest.raises(ConfigError, match="cannot place"):
+        random_scene(200, rng=1)
 
 
 @pytest.mark.slow
@@ -408,7 +440,7 @@ def test_renderer_memory_stays_flat_over_a_long_run() -> None:
     import tracemalloc
 
     renderer = Renderer(MARKERS, rng=0)
-    worlds = random_motion(30, rng=11)
+    worlds = random_walk(30, rng=11)
     deg = Degradations.realistic()
     rng = np.random.default_rng(12)
     tracemalloc.start()

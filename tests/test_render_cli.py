@@ -12,7 +12,8 @@ import pytest
 from calibration.files import load_camera
 from flocklab.cli import main
 from vision.dataset import load_dataset
-from vision.markers import default_markers, load_markers
+from vision.marker_files import load_markers
+from vision.markers import default_markers
 from vision.rig import synthetic_rig
 from vision.sources import ReplaySource
 

@@ -9,23 +9,16 @@ import cv2
 import numpy as np
 import pytest
 
+from flocklab.scenes import random_walk
 from vision.dataset import format_rig, frame_name, load_dataset, save_cameras, truth_line
 from vision.degrade import Degradations
 from vision.errors import DatasetError, SourceError
 from vision.frames import Frame
 from vision.markers import default_markers
-from vision.motion import random_motion
 from vision.render import Renderer
 from vision.rig import synthetic_rig
-from vision.sources import (
-    FrameSource,
-    ImageFolderSource,
-    OpenCVDeviceSource,
-    ReplaySource,
-    SyntheticSource,
-    VideoFileSource,
-    synthetic_sources,
-)
+from vision.sources import FrameSource, ImageFolderSource, OpenCVDeviceSource, ReplaySource, VideoFileSource
+from vision.synthetic_sources import SyntheticSource, synthetic_sources
 
 MARKERS = default_markers(7)
 CAMS = synthetic_rig()
@@ -136,7 +129,7 @@ def test_real_greyscale_images_come_out_bgr(shared_dir: Path) -> None:
 
 def test_synthetic_source_frames_carry_truth_and_time() -> None:
     renderer = Renderer(MARKERS, rng=0)
-    worlds = list(itertools.islice(random_motion(7, rng=1), 4))
+    worlds = list(itertools.islice(random_walk(7, rng=1), 4))
     src = SyntheticSource(renderer, CAMS[0], worlds, Degradations.realistic(), rng=2)
     frames = list(src)
     assert [f.timestamp for f in frames] == [w.t for w in worlds]
@@ -147,21 +140,21 @@ def test_synthetic_source_frames_carry_truth_and_time() -> None:
 
 def test_synthetic_sources_share_one_world_stream_and_a_camera_can_go_dark() -> None:
     renderer = Renderer(MARKERS, rng=0)
-    a, b = synthetic_sources(renderer, CAMS, itertools.islice(random_motion(7, rng=3), 3), rng=4)
+    a, b = synthetic_sources(renderer, CAMS, itertools.islice(random_walk(7, rng=3), 3), rng=4)
     for _ in range(3):
         fa, fb = a.read(), b.read()
         assert fa is not None and fb is not None
         np.testing.assert_array_equal(fa.truth.xy, fb.truth.xy)  # type: ignore[union-attr]
         assert fa.timestamp == fb.timestamp and (fa.camera, fb.camera) == ("cam0", "cam1")
     assert a.read() is None and b.read() is None
-    dark = SyntheticSource(renderer, CAMS[0], itertools.islice(random_motion(2, rng=3), 5), fail_after=2)
+    dark = SyntheticSource(renderer, CAMS[0], itertools.islice(random_walk(2, rng=3), 5), fail_after=2)
     assert [dark.read() is not None for _ in range(5)] == [True, True, False, False, False]
 
 
 def _dataset(root: Path, n: int = 3) -> list[list[Frame]]:
     """A small dataset written with the dataset module, as ``flocklab render`` does."""
     renderer = Renderer(MARKERS, rng=0)
-    sources = synthetic_sources(renderer, CAMS, itertools.islice(random_motion(7, rng=5), n), Degradations.realistic(), rng=6)
+    sources = synthetic_sources(renderer, CAMS, itertools.islice(random_walk(7, rng=5), n), Degradations.realistic(), rng=6)
     save_cameras(root, CAMS)
     (root / "rig.yaml").write_text(format_rig([c.name for c in CAMS], n, 0.1, "png", {"seed": 5}))
     frames: list[list[Frame]] = [[], []]
@@ -211,7 +204,7 @@ def test_replay_errors_name_the_file(tmp_path: Path) -> None:
 
 def test_synthetic_lighting_can_change_mid_run() -> None:
     renderer = Renderer(MARKERS, floor_texture="plain", rng=0)
-    world = next(random_motion(3, rng=1))
+    world = next(random_walk(3, rng=1))
     src = SyntheticSource(renderer, CAMS[0], [world, world])
     bright = src.read()
     src.degradations = Degradations(exposure=0.5)

@@ -13,9 +13,10 @@ from rerun.chunk import RrdReader
 
 from calibration.files import save_camera
 from flocklab.cli import main
+from flocklab.scenes import random_walk
 from vision.degrade import Degradations
-from vision.markers import default_markers, markers_to_toml
-from vision.motion import random_motion
+from vision.marker_files import markers_to_toml
+from vision.markers import default_markers
 from vision.render import Renderer
 from vision.rig import synthetic_rig
 
@@ -79,7 +80,7 @@ def test_video_file_and_image_folder_sources(tmp_path: Path, capsys: pytest.Capt
     markers = default_markers(7)
     cams = synthetic_rig()
     renderer = Renderer(markers, rng=4)
-    worlds = [w for _, w in zip(range(3), random_motion(7, ids=markers.ids, rng=4), strict=False)]
+    worlds = [w for _, w in zip(range(3), random_walk(markers.ids, rng=4), strict=False)]
     (tmp_path / "markers.toml").write_text(markers_to_toml(markers))
     calibs = []
     for cam in cams:

@@ -19,17 +19,17 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from flocklab.scenes import random_walk
 from vision.degrade import Degradations
 from vision.errors import VisionError
 from vision.frames import Frame
 from vision.markers import default_markers
-from vision.motion import random_motion
 from vision.poses import PoseSet
 from vision.render import Renderer
-from vision.sources import SyntheticSource
 from vision.rig import synthetic_rig
+from vision.scene import Distractor, Occluder, Scene
+from vision.synthetic_sources import SyntheticSource
 from vision.tracker import Tracker, TrackerConfig
-from vision.world import Distractor, Occluder, WorldState
 
 CAMS = synthetic_rig()
 PERIOD = 0.1
@@ -52,7 +52,7 @@ class Score:
     unseen: int = 0
     ticks: int = 0
 
-    def add(self, poses: PoseSet, world: WorldState, visible: np.ndarray) -> None:
+    def add(self, poses: PoseSet, world: Scene, visible: np.ndarray) -> None:
         rows = np.searchsorted(world.ids, poses.ids)
         seen = poses.age == 0
         err = np.hypot(*(poses.xy - world.xy[rows]).T)
@@ -92,7 +92,7 @@ class ListSource:
         self.frames = []
 
 
-def frames_of(renderer: Renderer, world: WorldState, k: int, deg: Degradations, rng) -> tuple[list[Frame], np.ndarray]:
+def frames_of(renderer: Renderer, world: Scene, k: int, deg: Degradations, rng) -> tuple[list[Frame], np.ndarray]:
     """Both cameras' frames of ``world`` and which robots at least one camera sees wholly."""
     frames, visible = [], np.zeros(world.n_robots, dtype=bool)
     for cam in CAMS:
@@ -104,7 +104,7 @@ def frames_of(renderer: Renderer, world: WorldState, k: int, deg: Degradations, 
 
 def run(
     renderer: Renderer,
-    worlds: Iterator[WorldState],
+    worlds: Iterator[Scene],
     ticks: int,
     deg: Degradations | None = None,
     seed: int = 0,
@@ -123,7 +123,7 @@ def run(
 @pytest.mark.parametrize("n", [7, 30])
 def test_accuracy_with_realistic_degradation(renderers: dict[int, Renderer], n: int) -> None:
     r = renderers[n]
-    worlds = random_motion(n, ids=r.markers.ids, speed=0.15, min_separation=0.08, rng=10 + n)
+    worlds = random_walk(r.markers.ids, speed=0.15, min_separation=0.08, rng=10 + n)
     score, tracker = run(r, worlds, 12, seed=n)
     assert score.pos_rms_mm <= 1.0
     assert score.pos_p99_mm <= 3.0
@@ -135,7 +135,7 @@ def test_accuracy_with_realistic_degradation(renderers: dict[int, Renderer], n: 
 def test_robots_in_the_overlap_are_fused_and_the_cameras_agree(renderers: dict[int, Renderer]) -> None:
     r = renderers[7]
     xy = np.array([[0.0, 0.0], [0.05, 0.3], [-0.05, -0.3], [-0.5, 0.0], [0.5, 0.0], [-0.6, 0.3], [0.6, -0.3]])
-    world = WorldState(0.0, r.markers.ids, xy, np.linspace(-3, 3, 7))
+    world = Scene(0.0, r.markers.ids, xy, np.linspace(-3, 3, 7))
     frames, _ = frames_of(r, world, 0, Degradations.realistic(), 1)
     poses = Tracker(CAMS, r.markers).process(frames)
     both = poses.cameras == 3
@@ -151,12 +151,12 @@ def test_lost_robot_is_reported_within_two_periods(renderers: dict[int, Renderer
     ids = r.markers.ids
     tracker = Tracker(CAMS, r.markers)
     rng = np.random.default_rng(3)
-    worlds = list(itertools.islice(random_motion(7, ids=ids, speed=0.1, rng=4), 12))
+    worlds = list(itertools.islice(random_walk(ids, speed=0.1, rng=4), 12))
     last_seen = None
     for k, w in enumerate(worlds):
         if k >= 5:  # robot 3 is picked up off the table
             keep = w.ids != 3
-            w = WorldState(w.t, w.ids[keep], w.xy[keep], w.theta[keep])
+            w = Scene(w.t, w.ids[keep], w.xy[keep], w.theta[keep])
         frames, _ = frames_of(r, w, k, Degradations.realistic(), rng)
         poses = tracker.process(frames)
         if k == 4:
@@ -182,8 +182,8 @@ def test_distractors_of_marker_colours_are_ignored(renderers: dict[int, Renderer
         Distractor("sticker", (0.55, 0.32), 0.015, 0.0, paint["green"]),  # body-sized
     )
     worlds = (
-        WorldState(w.t, w.ids, w.xy, w.theta, distractors=stuff)
-        for w in random_motion(7, ids=r.markers.ids, speed=0.1, min_separation=0.12, rng=5)
+        Scene(w.t, w.ids, w.xy, w.theta, distractors=stuff)
+        for w in random_walk(r.markers.ids, speed=0.1, min_separation=0.12, rng=5)
     )
     tracker = Tracker(CAMS, r.markers)
     rng = np.random.default_rng(5)
@@ -202,7 +202,7 @@ def test_distractors_of_marker_colours_are_ignored(renderers: dict[int, Renderer
 def test_unmatched_blobs_are_counted_in_health(renderers: dict[int, Renderer]) -> None:
     r = renderers[7]
     sticker = Distractor("sticker", (-0.5, 0.2), 0.015, 0.0, r.markers.paint["green"])
-    world = WorldState(0.0, r.markers.ids[:2], [[-0.2, 0.0], [0.3, 0.1]], [0.0, 1.0], distractors=(sticker,))
+    world = Scene(0.0, r.markers.ids[:2], [[-0.2, 0.0], [0.3, 0.1]], [0.0, 1.0], distractors=(sticker,))
     frames, _ = frames_of(r, world, 0, Degradations.realistic(), 6)
     poses = Tracker(CAMS, r.markers).process(frames)
     assert poses.ids.tolist() == [1, 2]
@@ -217,7 +217,7 @@ def test_robot_occluded_in_one_camera_is_taken_from_the_other(renderers: dict[in
     tracker = Tracker(CAMS, r.markers)
     rng = np.random.default_rng(7)
     for k in range(4):
-        w = WorldState(k * PERIOD, r.markers.ids, xy + [0.01 * k, 0.0], np.zeros(7), occluders=(arm,) if k >= 2 else ())
+        w = Scene(k * PERIOD, r.markers.ids, xy + [0.01 * k, 0.0], np.zeros(7), occluders=(arm,) if k >= 2 else ())
         frames, _ = frames_of(r, w, k, Degradations.realistic(), rng)
         poses = tracker.process(frames)
         row = poses.index_of(1)
@@ -234,7 +234,7 @@ def test_camera_that_stops_delivering_leaves_its_area_uncovered(renderers: dict[
     rng = np.random.default_rng(8)
     only_cam1 = {5, 6, 7}
     for k in range(8):
-        w = WorldState(k * PERIOD, ids, xy + [0.005 * k, 0.0], np.zeros(7))
+        w = Scene(k * PERIOD, ids, xy + [0.005 * k, 0.0], np.zeros(7))
         frames, _ = frames_of(r, w, k, Degradations.realistic(), rng)
         if k >= 3:
             frames[1] = None  # cam1 stops delivering
@@ -255,7 +255,7 @@ def test_camera_that_stops_delivering_leaves_its_area_uncovered(renderers: dict[
 
 def test_lighting_change_keeps_tracking(renderers: dict[int, Renderer]) -> None:
     r = renderers[7]
-    worlds = list(itertools.islice(random_motion(7, ids=r.markers.ids, speed=0.1, rng=9), 10))
+    worlds = list(itertools.islice(random_walk(r.markers.ids, speed=0.1, rng=9), 10))
     base = Degradations.realistic()
     # The lamp over the table is switched off (60 % of the light) and the white balance drifts by
     # 6 % (about 13 degrees of hue on the worst colour: within the classes' 20 degrees).
@@ -270,7 +270,7 @@ def test_lighting_change_keeps_tracking(renderers: dict[int, Renderer]) -> None:
 
 def test_stale_and_mislabelled_frames(renderers: dict[int, Renderer]) -> None:
     r = renderers[7]
-    w = next(random_motion(7, ids=r.markers.ids, rng=11))
+    w = next(random_walk(r.markers.ids, rng=11))
     frames, _ = frames_of(r, w, 0, Degradations.none(), 0)
     tracker = Tracker(CAMS, r.markers)
     tracker.process(frames)
@@ -285,7 +285,7 @@ def test_stale_and_mislabelled_frames(renderers: dict[int, Renderer]) -> None:
 
 def test_track_generator_reads_sources_until_they_run_out(renderers: dict[int, Renderer]) -> None:
     r = renderers[7]
-    worlds = list(itertools.islice(random_motion(7, ids=r.markers.ids, rng=12), 6))
+    worlds = list(itertools.islice(random_walk(r.markers.ids, rng=12), 6))
 
     rng = np.random.default_rng(12)
     per_cam: list[list[Frame]] = [[], []]
@@ -304,7 +304,7 @@ def test_track_generator_reads_sources_until_they_run_out(renderers: dict[int, R
 @pytest.mark.parametrize(("n", "speed", "separation"), [(30, 0.12, 0.075), (7, 0.35, 0.08)])
 def test_no_identity_swaps_over_a_long_run(renderers: dict[int, Renderer], n: int, speed: float, separation: float) -> None:
     r = renderers[n]
-    worlds = random_motion(n, ids=r.markers.ids, speed=speed, min_separation=separation, rng=100 + n)
+    worlds = random_walk(r.markers.ids, speed=speed, min_separation=separation, rng=100 + n)
     score, tracker = run(r, worlds, 1500, seed=n)
     assert score.swaps == 0
     assert score.unseen == 0
@@ -313,7 +313,7 @@ def test_no_identity_swaps_over_a_long_run(renderers: dict[int, Renderer], n: in
 
 def test_windowed_detection_gives_the_poses_of_whole_frame_detection(renderers: dict[int, Renderer]) -> None:
     r = renderers[30]
-    worlds = list(itertools.islice(random_motion(30, ids=r.markers.ids, speed=0.05, min_separation=0.08, rng=13), 6))
+    worlds = list(itertools.islice(random_walk(r.markers.ids, speed=0.05, min_separation=0.08, rng=13), 6))
     rng = np.random.default_rng(13)
     frames = [frames_of(r, w, k, Degradations.realistic(), rng)[0] for k, w in enumerate(worlds)]
     full = Tracker(CAMS, r.markers, TrackerConfig(full_frame_every=1))
@@ -330,7 +330,7 @@ def test_windowed_detection_gives_the_poses_of_whole_frame_detection(renderers: 
 
 def test_paced_stream_gives_the_same_poses(renderers: dict[int, Renderer]) -> None:
     r = renderers[7]
-    worlds = list(itertools.islice(random_motion(7, ids=r.markers.ids, rng=14), 3))
+    worlds = list(itertools.islice(random_walk(r.markers.ids, rng=14), 3))
     rng = np.random.default_rng(14)
     per_cam: list[list[Frame]] = [[], []]
     for k, w in enumerate(worlds):
@@ -347,7 +347,7 @@ def test_paced_stream_gives_the_same_poses(renderers: dict[int, Renderer]) -> No
 def test_synthetic_camera_going_dark_mid_stream(renderers: dict[int, Renderer]) -> None:
     r = renderers[7]
     xy = np.array([[-0.6, 0.0], [-0.4, 0.3], [-0.5, -0.3], [0.0, 0.0], [0.5, 0.2], [0.6, -0.2], [0.4, -0.35]])
-    worlds = [WorldState(k * PERIOD, r.markers.ids, xy + [0.004 * k, 0.0], np.zeros(7)) for k in range(8)]
+    worlds = [Scene(k * PERIOD, r.markers.ids, xy + [0.004 * k, 0.0], np.zeros(7)) for k in range(8)]
     sources = [
         SyntheticSource(r, CAMS[0], worlds, Degradations.realistic(), rng=1),
         SyntheticSource(r, CAMS[1], worlds, Degradations.realistic(), rng=2, fail_after=3),

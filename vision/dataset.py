@@ -56,7 +56,7 @@ from calibration.errors import CalibrationError
 from calibration.files import load_camera, save_camera
 from calibration.yaml_subset import YamlSubsetError, parse
 from vision.errors import DatasetError
-from vision.world import FrameTruth
+from vision.truth import FrameTruth
 
 FORMAT = "flocklab-frames"
 VERSION = 1

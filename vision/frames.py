@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vision.errors import VisionError
-from vision.world import FrameTruth
+from vision.truth import FrameTruth
 
 
 @dataclass(frozen=True)

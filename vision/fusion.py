@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vision.poses import wrap_angle
+
 
 @dataclass(frozen=True)
 class Fused:
@@ -89,7 +91,7 @@ def fuse(xy: np.ndarray, theta: np.ndarray, error_m: np.ndarray, seen: np.ndarra
     th0 = np.where(seen, theta, 0.0)
     s = (w * np.sin(th0)).sum(axis=0)
     c = (w * np.cos(th0)).sum(axis=0)
-    fused_theta = np.arctan2(s, c)
+    fused_theta = wrap_angle(np.arctan2(s, c))
     fused_err = np.sqrt(1.0 / safe)
     bits = (seen.astype(np.uint8) << np.arange(n_cam, dtype=np.uint8)[:, None]).sum(
         axis=0, dtype=np.uint8

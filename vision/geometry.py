@@ -21,6 +21,7 @@ import numpy as np
 
 from calibration.camera import CameraModel
 from vision.errors import VisionError
+from vision.poses import wrap_angle
 
 
 class PlaneCamera(Protocol):
@@ -97,7 +98,7 @@ def poses_from_plane(
     head_xyz = np.asarray(head_xyz, dtype=np.float64).reshape(-1, 3)
     m = body_xyz.shape[0]
     d = head_xyz[:, :2] - body_xyz[:, :2]
-    theta = np.arctan2(d[:, 1], d[:, 0])
+    theta = wrap_angle(np.arctan2(d[:, 1], d[:, 0]))
     error = np.broadcast_to(np.asarray(centroid_error_px, dtype=np.float64), (m,)) * np.asarray(
         footprint_m, dtype=np.float64
     )

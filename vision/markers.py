@@ -32,49 +32,28 @@ disc has under neutral white light. The paint is what the synthetic renderer dra
 display; the detector never uses it. A colour table without ``paint`` gets one derived from its
 hue (HSV saturation 0.75, value 0.8).
 
-File format (TOML)
-------------------
-::
+Files
+-----
+The marker configuration file (TOML) is read and written by :mod:`vision.marker_files`;
+``docs/markers.md`` describes the convention and the file format field by field.
 
-    [markers]
-    body_diameter_m = 0.030
-    heading_diameter_m = 0.014
-    heading_offset_m = 0.027
-    height_m = 0.031
-    robot_diameter_m = 0.070
-    robot_height_m = 0.030
-
-    [colours.red]          # thresholds as calibration.colours reads them, plus the paint
-    hue = 0
-    hue_tolerance = 25
-    saturation_min = 0.35
-    value_min = 0.25
-    paint = [51, 51, 204]  # B, G, R
-
-    [[robots]]
-    id = 1
-    name = "k1"
-    body = "red"
-    heading = "yellow"
-
-See ``flocklab/configs/markers-7.toml`` and ``markers-30.toml``.
+>>> from vision.markers import default_markers
+>>> m = default_markers(7)
+>>> m.ids.tolist(), m.spec(1).body, m.spec(1).heading
+([1, 2, 3, 4, 5, 6, 7], 'red', 'yellow')
 """
 
 from __future__ import annotations
 
 import colorsys
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from os import PathLike
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from calibration.colours import ColourClass, parse_colour_table
-from calibration.errors import CalibrationError
 from vision.errors import MarkerConfigError
 
 #: Name used in error messages for configurations built in code.
@@ -103,7 +82,8 @@ DEFAULT_GEOMETRY: dict[str, float] = {
     "robot_height_m": 0.030,
 }
 
-_GEOMETRY_FIELDS = tuple(DEFAULT_GEOMETRY)
+#: The geometry fields of a configuration (the ``[markers]`` keys), in file order.
+GEOMETRY_FIELDS: tuple[str, ...] = tuple(DEFAULT_GEOMETRY)
 
 
 def paint_from_hue(hue_deg: float, saturation: float = 0.75, value: float = 0.8) -> tuple[int, int, int]:
@@ -138,8 +118,8 @@ class MarkerSpec:
 class MarkerConfig:
     """The markers of a fleet: colours, disc geometry and the robots' colour pairs.
 
-    Built and validated by :func:`load_markers` or :func:`default_markers`; constructing one
-    directly validates it too, naming ``source`` in errors.
+    Built and validated by :func:`vision.marker_files.load_markers` or :func:`default_markers`;
+    constructing one directly validates it too, naming ``source`` in errors.
 
     Attributes
     ----------
@@ -174,7 +154,7 @@ class MarkerConfig:
 
     def __post_init__(self) -> None:
         src = self.source
-        for name in _GEOMETRY_FIELDS:
+        for name in GEOMETRY_FIELDS:
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
                 raise MarkerConfigError(src, f"markers.{name}", f"must be a finite number of metres, got {value!r}")
@@ -217,7 +197,7 @@ class MarkerConfig:
             value = self.paint.get(cname)
             if value is None:
                 raise MarkerConfigError(src, f"colours.{cname}.paint", "missing")
-            paint[cname] = _checked_paint(value, src, f"colours.{cname}.paint")
+            paint[cname] = checked_paint(value, src, f"colours.{cname}.paint")
         object.__setattr__(self, "colours", colours)
         object.__setattr__(self, "paint", paint)
         robots = tuple(self.robots)
@@ -292,7 +272,7 @@ class MarkerConfig:
         return np.array(rows, dtype=np.float64).reshape(-1, 3)
 
 
-def _checked_paint(value: Any, src: str, where: str) -> tuple[int, int, int]:
+def checked_paint(value: Any, src: str, where: str) -> tuple[int, int, int]:
     if not isinstance(value, (list, tuple)) or len(value) != 3:
         raise MarkerConfigError(src, where, f"must be three integers [b, g, r], got {value!r}")
     out = []
@@ -301,110 +281,6 @@ def _checked_paint(value: Any, src: str, where: str) -> tuple[int, int, int]:
             raise MarkerConfigError(src, where, f"must be three integers 0..255 [b, g, r], got {value!r}")
         out.append(v)
     return (out[0], out[1], out[2])
-
-
-def _colours_from_table(table: Any, src: str) -> tuple[dict[str, ColourClass], dict[str, tuple[int, int, int]]]:
-    if not isinstance(table, dict) or not table:
-        raise MarkerConfigError(src, "colours", "must be a table of [colours.<name>] tables")
-    thresholds: dict[str, dict[str, Any]] = {}
-    paint: dict[str, tuple[int, int, int]] = {}
-    for cname, entry in table.items():
-        if not isinstance(entry, dict):
-            raise MarkerConfigError(src, f"colours.{cname}", "must be a table")
-        entry = dict(entry)
-        raw_paint = entry.pop("paint", None)
-        thresholds[cname] = entry
-        if raw_paint is not None:
-            paint[cname] = _checked_paint(raw_paint, src, f"colours.{cname}.paint")
-    try:
-        colours = parse_colour_table(thresholds, source=src)
-    except CalibrationError as exc:
-        field_name = getattr(exc, "field", "")
-        detail = getattr(exc, "detail", str(exc))
-        raise MarkerConfigError(src, field_name or "colours", detail) from exc
-    for cname, cls in colours.items():
-        paint.setdefault(cname, paint_from_hue(cls.hue_deg))
-    return colours, paint
-
-
-def markers_from_dict(doc: Mapping[str, Any], *, source: str = DEFAULT_SOURCE) -> MarkerConfig:
-    """Build a validated :class:`MarkerConfig` from a parsed TOML document.
-
-    Parameters
-    ----------
-    doc:
-        The document: a ``markers`` table of geometry (metres), a ``colours`` table of colour
-        tables and a ``robots`` array of tables (``id``, ``name``, ``body``, ``heading``).
-    source:
-        The file name for messages.
-
-    Raises
-    ------
-    MarkerConfigError
-        Naming ``source`` and the field at fault.
-    """
-    known = {"markers", "colours", "robots"}
-    for key in doc:
-        if key not in known:
-            raise MarkerConfigError(source, str(key), f"unknown table (expected {', '.join(sorted(known))})")
-    geometry = doc.get("markers")
-    if not isinstance(geometry, dict):
-        raise MarkerConfigError(source, "markers", "missing [markers] table of disc sizes and heights")
-    for key in geometry:
-        if key not in _GEOMETRY_FIELDS:
-            raise MarkerConfigError(source, f"markers.{key}", f"unknown field (expected {', '.join(_GEOMETRY_FIELDS)})")
-    values: dict[str, Any] = {}
-    for name in _GEOMETRY_FIELDS:
-        if name in geometry:
-            values[name] = geometry[name]
-        elif name in ("robot_diameter_m", "robot_height_m"):
-            values[name] = DEFAULT_GEOMETRY[name]
-        else:
-            raise MarkerConfigError(source, f"markers.{name}", "missing")
-    colours, paint = _colours_from_table(doc.get("colours"), source)
-    raw_robots = doc.get("robots")
-    if not isinstance(raw_robots, list) or not raw_robots:
-        raise MarkerConfigError(source, "robots", "missing [[robots]] entries (id, name, body, heading)")
-    robots = []
-    for i, entry in enumerate(raw_robots):
-        where = f"robots[{i}]"
-        if not isinstance(entry, dict):
-            raise MarkerConfigError(source, where, "must be a table")
-        for key in entry:
-            if key not in ("id", "name", "body", "heading"):
-                raise MarkerConfigError(source, f"{where}.{key}", "unknown field (expected id, name, body, heading)")
-        for key in ("id", "body", "heading"):
-            if key not in entry:
-                raise MarkerConfigError(source, f"{where}.{key}", "missing")
-        for key in ("body", "heading"):
-            if not isinstance(entry[key], str):
-                raise MarkerConfigError(source, f"{where}.{key}", f"must be a colour name, got {entry[key]!r}")
-        robot_id = entry["id"]
-        name = entry.get("name", f"robot-{robot_id}")
-        if not isinstance(name, str):
-            raise MarkerConfigError(source, f"{where}.name", f"must be a string, got {name!r}")
-        robots.append(MarkerSpec(robot_id=robot_id, name=name, body=entry["body"], heading=entry["heading"]))
-    return MarkerConfig(colours=colours, paint=paint, robots=tuple(robots), source=source, **values)
-
-
-def load_markers(path: str | PathLike[str]) -> MarkerConfig:
-    """Read and validate a marker configuration file (TOML, see the module docstring).
-
-    Raises
-    ------
-    MarkerConfigError
-        Naming the file and the field at fault (``field ''`` for a missing or unparsable file).
-    """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MarkerConfigError(p, "", f"cannot read: {exc.strerror or exc}") from exc
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise MarkerConfigError(p, "", f"not valid TOML: {exc}") from exc
-    return markers_from_dict(doc, source=str(p))
 
 
 def default_pairs(n_robots: int, colours: tuple[str, ...]) -> list[tuple[str, str]]:
@@ -423,53 +299,19 @@ def default_pairs(n_robots: int, colours: tuple[str, ...]) -> list[tuple[str, st
     return pairs[:n_robots]
 
 
-def default_markers_dict(n_robots: int) -> dict[str, Any]:
-    """The TOML document of :func:`default_markers` (what ``markers-7.toml`` and ``markers-30.toml`` hold)."""
-    if not isinstance(n_robots, int) or n_robots < 1:
-        raise MarkerConfigError(DEFAULT_SOURCE, "robots", f"need at least one robot, got {n_robots!r}")
-    colours = {
-        name: {"hue": hue, **DEFAULT_THRESHOLDS, "paint": list(paint_from_hue(hue))}
-        for name, hue in DEFAULT_HUES.items()
-    }
-    pairs = default_pairs(n_robots, tuple(DEFAULT_HUES))
-    robots = [{"id": i + 1, "name": f"k{i + 1}", "body": b, "heading": h} for i, (b, h) in enumerate(pairs)]
-    return {"markers": dict(DEFAULT_GEOMETRY), "colours": colours, "robots": robots}
-
-
 def default_markers(n_robots: int) -> MarkerConfig:
-    """The default marker set for ``n_robots`` robots (1..30), ids ``1..n_robots``.
+    """The default marker set for ``n_robots`` robots (1..30), ids ``1..n_robots``, names ``k<id>``.
 
-    Six hues 60 degrees apart (red, yellow, green, cyan, blue, magenta), the geometry of
-    :data:`DEFAULT_GEOMETRY` and the pairs of :func:`default_pairs`.
+    Six hues 60 degrees apart (red, yellow, green, cyan, blue, magenta) with the thresholds of
+    :data:`DEFAULT_THRESHOLDS` and paints from :func:`paint_from_hue`, the geometry of
+    :data:`DEFAULT_GEOMETRY` and the pairs of :func:`default_pairs`. ``flocklab/configs/markers-7.toml``
+    and ``markers-30.toml`` hold it as files.
     """
-    return markers_from_dict(default_markers_dict(n_robots), source=DEFAULT_SOURCE)
-
-
-def markers_to_toml(config: MarkerConfig) -> str:
-    """The TOML text of a configuration (the format :func:`load_markers` reads).
-
-    Colour thresholds are written from the :class:`~calibration.colours.ColourClass` fields
-    ``hue_deg``, ``hue_tol_deg``, ``sat_min`` and ``val_min``.
-    """
-    lines = ["# flocklab marker configuration: see vision/markers.py for the convention.", "", "[markers]"]
-    for name in _GEOMETRY_FIELDS:
-        lines.append(f"{name} = {getattr(config, name)!r}")
-    for cname, cls in config.colours.items():
-        b, g, r = config.paint[cname]
-        lines += [
-            "",
-            f"[colours.{cname}]",
-            f"hue = {float(cls.hue_deg)!r}",
-            f"hue_tolerance = {float(cls.hue_tol_deg)!r}",
-            f"saturation_min = {float(cls.sat_min)!r}",
-            f"value_min = {float(cls.val_min)!r}",
-        ]
-        if cls.sat_max != 1.0:
-            lines.append(f"saturation_max = {float(cls.sat_max)!r}")
-        if cls.val_max != 1.0:
-            lines.append(f"value_max = {float(cls.val_max)!r}")
-        lines.append(f"paint = [{b}, {g}, {r}]  # B, G, R")
-    for spec in config.robots:
-        lines += ["", "[[robots]]", f"id = {spec.robot_id}", f'name = "{spec.name}"']
-        lines += [f'body = "{spec.body}"', f'heading = "{spec.heading}"']
-    return "\n".join(lines) + "\n"
+    if not isinstance(n_robots, int) or isinstance(n_robots, bool) or n_robots < 1:
+        raise MarkerConfigError(DEFAULT_SOURCE, "robots", f"need at least one robot, got {n_robots!r}")
+    thresholds = {name: {"hue": hue, **DEFAULT_THRESHOLDS} for name, hue in DEFAULT_HUES.items()}
+    colours = parse_colour_table(thresholds, source=DEFAULT_SOURCE)
+    paint = {name: paint_from_hue(hue) for name, hue in DEFAULT_HUES.items()}
+    pairs = default_pairs(n_robots, tuple(DEFAULT_HUES))
+    robots = tuple(MarkerSpec(i + 1, f"k{i + 1}", body, heading) for i, (body, heading) in enumerate(pairs))
+    return MarkerConfig(colours=colours, paint=paint, robots=robots, source=DEFAULT_SOURCE, **DEFAULT_GEOMETRY)

@@ -5,7 +5,8 @@ and a replay can feed it back unchanged.
 
 Frames and units: positions are in the world frame (metres, right-handed, floor Z = 0, Z up), the
 pose of a robot is the point of its axis on the floor plane; headings are radians counter-clockwise
-from world +X, wrapped to (-pi, pi]; times are seconds on the run clock (mid-exposure of the frames
+from world +X, wrapped to [-pi, pi) by :func:`wrap_angle` (the project's convention, as in
+:mod:`control` and :mod:`robots`); times are seconds on the run clock (mid-exposure of the frames
 the poses come from).
 
 Quality. Every pose carries ``error_m``, the expected 1-sigma position error in metres (the
@@ -25,6 +26,18 @@ import numpy as np
 
 #: Error scale of :attr:`PoseSet.quality` (m): quality = exp(-error_m / QUALITY_SCALE_M).
 QUALITY_SCALE_M = 0.005
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+    """Angles (radians) wrapped to ``[-pi, pi)``; NaN stays NaN.
+
+    >>> from vision.poses import wrap_angle
+    >>> wrap_angle(np.array([np.pi, -np.pi, 3.5 * np.pi])) / np.pi
+    array([-1. , -1. , -0.5])
+    """
+    w = np.mod(np.asarray(a, dtype=np.float64) + np.pi, 2 * np.pi) - np.pi
+    # An angle just below -pi lands on +pi after rounding: fold it back to -pi.
+    return np.where(w >= np.pi, w - 2 * np.pi, w)
 
 
 def quality_from_error(error_m: np.ndarray) -> np.ndarray:
@@ -106,7 +119,7 @@ class PoseSet:
     xy:
         ``(N, 2)`` world positions (m) of the robots' axes.
     theta:
-        ``(N,)`` headings (rad, world frame, counter-clockwise from +X, in (-pi, pi]).
+        ``(N,)`` headings (rad, world frame, counter-clockwise from +X, in [-pi, pi)).
     age:
         ``(N,)`` seconds since each robot was last seen; 0 for a robot seen this tick. A robot not
         seen this tick is predicted at constant velocity (never frozen) until it is lost.

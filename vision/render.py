@@ -1,15 +1,16 @@
-"""The synthetic camera: what a calibrated camera would see of a world state, and the truth of it.
+"""The synthetic camera: what a calibrated camera would see of a scene, and the truth of it.
 
 A frame is drawn back to front (painter's order, every layer at once for all objects): the
-floor (a cached, per-camera image of the table's texture), low distractors (sheets lying on the
-table), the robots' bodies (solid upright cylinders ``robot_diameter_m`` wide and
-``robot_height_m`` tall: top face and side silhouette), the marker discs on their plane
-``Z = height_m``, tall distractors (a cup), then occluders. Every object is mapped through the
+floor (a cached, per-camera image of the table's texture), the scene's obstacles (flat dark discs
+of their clearance radius on the floor: the region the robots keep out of, not a model of the
+object), low distractors (sheets lying on the table), the robots' bodies (solid upright
+cylinders ``robot_diameter_m`` wide and ``robot_height_m`` tall: top face and side silhouette),
+the marker discs on their plane ``Z = height_m``, tall distractors (a cup), then occluders. Every object is mapped through the
 camera's projection and OpenCV distortion exactly, with analytic anti-aliasing
 (:mod:`vision.raster`), so the image of a marker disc is the projected, distorted disc. The
 exact render is then degraded (:mod:`vision.degrade`).
 
-Truth. Each frame comes with a :class:`~vision.world.FrameTruth`: for every robot its true pose,
+Truth. Each frame comes with a :class:`~vision.truth.FrameTruth`: for every robot its true pose,
 the pixels of its two disc centres (the disc centres on the marker plane projected through the
 camera, distortion included) and whether both discs are wholly visible. The area centroid of a
 disc's image is not exactly its projected centre: perspective and distortion stretch the far side
@@ -22,10 +23,14 @@ towards the image centre. A tilted camera adds perspective's share (measured wit
 are below a detector's centroid noise, so the truth reports the projected centre (the robot's true
 point), not the area centroid.
 
+The arena bounds of a scene are not drawn: the table is the renderer's own (``table``), since its
+floor image is cached per camera.
+
 Frames and units: world frame in metres (floor ``Z = 0``, ``Z`` up, the table's centre at the
-origin, its long side along ``X``); headings in radians counter-clockwise from ``+X``; pixels in
-OpenCV's convention (``u`` right, ``v`` down, the centre of the top-left pixel at ``(0, 0)``);
-colours BGR 0..255; times in seconds.
+origin, its long side along ``X``; ``docs/frames-and-units.md``); headings in radians
+counter-clockwise from ``+X``; pixels in OpenCV's convention (``u`` right, ``v`` down, the centre
+of the top-left pixel at ``(0, 0)``; ``docs/calibration-files.md``); colours BGR 0..255; times in
+seconds. The markers drawn are those of ``docs/markers.md``.
 """
 
 from __future__ import annotations
@@ -41,7 +46,8 @@ from vision.degrade import Degradations, degrade, illumination_gain
 from vision.errors import VisionError
 from vision.markers import MarkerConfig
 from vision.raster import Cylinders, Discs, camera_rays, draw_cylinders, draw_discs
-from vision.world import Distractor, FrameTruth, Occluder, WorldState
+from vision.scene import Distractor, Occluder, Scene
+from vision.truth import FrameTruth
 
 #: Colours of the robot (BGR): a white card on top, black plastic on the side.
 ROBOT_TOP_BGR: tuple[int, int, int] = (212, 214, 210)
@@ -50,6 +56,9 @@ ROBOT_SIDE_BGR: tuple[int, int, int] = (42, 44, 46)
 #: The table's surface and the lab floor around it (BGR), both low in saturation.
 TABLE_BGR: tuple[int, int, int] = (150, 158, 164)
 FLOOR_BGR: tuple[int, int, int] = (72, 74, 78)
+
+#: Colour of an obstacle's clearance disc (BGR): dark and unsaturated, never a marker colour.
+OBSTACLE_BGR: tuple[int, int, int] = (34, 34, 38)
 
 #: Texel size of the floor texture, metres.
 _TEXEL_M = 0.002
@@ -85,7 +94,7 @@ def _far_side_shade(bgr: tuple[int, int, int], factor: float = 0.65) -> np.ndarr
 
 
 class Renderer:
-    """Renders cameras' views of world states with the markers of a fleet.
+    """Renders cameras' views of scenes with the markers of a fleet.
 
     Parameters
     ----------
@@ -177,26 +186,34 @@ class Renderer:
 
     # ------------------------------------------------------------------ scene layers
 
-    def _layers(self, camera: CameraModel, world: WorldState) -> Iterator[Discs | Cylinders]:
+    def _layers(self, camera: CameraModel, scene: Scene) -> Iterator[Discs | Cylinders]:
         m = self.markers
-        n = world.n_robots
-        low = [d for d in world.distractors if d.height_m <= m.robot_height_m]
-        tall = [d for d in world.distractors if d.height_m > m.robot_height_m]
+        n = scene.n_robots
+        low = [d for d in scene.distractors if d.height_m <= m.robot_height_m]
+        tall = [d for d in scene.distractors if d.height_m > m.robot_height_m]
+        if scene.obstacles.shape[0]:
+            k = scene.obstacles.shape[0]
+            yield Discs(
+                xy=scene.obstacles[:, :2],
+                radius=scene.obstacles[:, 2],
+                z=np.zeros(k),
+                bgr=np.broadcast_to(np.asarray(OBSTACLE_BGR, dtype=np.float64), (k, 3)),
+            )
         yield from _distractor_layers(low)
         if n:
             yield Cylinders(
-                xy=world.xy,
+                xy=scene.xy,
                 radius=np.full(n, m.robot_diameter_m / 2),
                 z0=np.zeros(n),
                 z1=np.full(n, m.robot_height_m),
                 top_bgr=np.broadcast_to(self.robot_top_bgr, (n, 3)),
                 side_bgr=np.broadcast_to(self.robot_side_bgr, (n, 3)),
             )
-            body, heading = marker_centres(m, world)
-            row = np.clip(np.searchsorted(self._ids, world.ids), 0, self._ids.size - 1)
-            unknown = self._ids[row] != world.ids
+            body, heading = marker_centres(m, scene)
+            row = np.clip(np.searchsorted(self._ids, scene.ids), 0, self._ids.size - 1)
+            unknown = self._ids[row] != scene.ids
             if np.any(unknown):
-                bad = int(world.ids[np.argmax(unknown)])
+                bad = int(scene.ids[np.argmax(unknown)])
                 raise VisionError(f"renderer: robot id {bad} is not in the marker configuration ({m.source})")
             body_paint, heading_paint = self._body_paint[row], self._heading_paint[row]
             yield Discs(
@@ -206,7 +223,7 @@ class Renderer:
                 bgr=np.concatenate([body_paint, heading_paint]),
             )
         yield from _distractor_layers(tall)
-        occ = sorted((o for o in world.occluders if o.seen_by(camera.name)), key=lambda o: o.height_m)
+        occ = sorted((o for o in scene.occluders if o.seen_by(camera.name)), key=lambda o: o.height_m)
         if occ:
             yield Discs(
                 xy=np.array([o.xy for o in occ], dtype=np.float64),
@@ -215,10 +232,10 @@ class Renderer:
                 bgr=np.array([o.colour_bgr for o in occ], dtype=np.float64),
             )
 
-    def render_exact(self, camera: CameraModel, world: WorldState) -> np.ndarray:
+    def render_exact(self, camera: CameraModel, scene: Scene) -> np.ndarray:
         """``(H, W, 3)`` uint8 BGR exact render (anti-aliased, no degradation)."""
         img = self.floor_image(camera).copy()
-        for layer in self._layers(camera, world):
+        for layer in self._layers(camera, scene):
             if isinstance(layer, Cylinders):
                 draw_cylinders(img, camera, layer)
             else:
@@ -227,11 +244,11 @@ class Renderer:
 
     # ------------------------------------------------------------------ truth
 
-    def truth(self, camera: CameraModel, world: WorldState) -> FrameTruth:
-        """What ``camera`` truly sees of ``world``'s robots (see :class:`~vision.world.FrameTruth`)."""
+    def truth(self, camera: CameraModel, scene: Scene) -> FrameTruth:
+        """What ``camera`` truly sees of ``scene``'s robots (see :class:`~vision.truth.FrameTruth`)."""
         m = self.markers
-        n = world.n_robots
-        body, heading = marker_centres(m, world)
+        n = scene.n_robots
+        body, heading = marker_centres(m, scene)
         h = m.height_m
         centres = np.concatenate([body, heading])
         px = camera.world_to_image(np.column_stack([centres, np.full(2 * n, h)])) if n else np.empty((0, 2))
@@ -242,15 +259,15 @@ class Renderer:
         pts2 = centres[:, None, :] + radii[:, None, None] * ring[None]
         pts = np.concatenate([pts2, np.full(pts2.shape[:2] + (1,), h)], axis=2).reshape(-1, 3)
         ok = camera.is_visible(pts, margin=0.5) if n else np.zeros(0, dtype=bool)
-        ok &= ~_hidden(camera, pts, world, m.height_m)
+        ok &= ~_hidden(camera, pts, scene, m.height_m)
         per_disc = ok.reshape(2 * n, ring.shape[0]).all(axis=1)
         visible = per_disc[:n] & per_disc[n:]
         return FrameTruth(
             camera=camera.name,
-            t=world.t,
-            ids=world.ids,
-            xy=world.xy,
-            theta=world.theta,
+            t=scene.t,
+            ids=scene.ids,
+            xy=scene.xy,
+            theta=scene.theta,
             body_px=px[:n],
             heading_px=px[n:],
             visible=visible,
@@ -285,18 +302,18 @@ class Renderer:
     def render(
         self,
         camera: CameraModel,
-        world: WorldState,
+        scene: Scene,
         degradations: Degradations | None = None,
         rng: np.random.Generator | int | None = None,
     ) -> RenderedFrame:
-        """Render ``camera``'s view of ``world``.
+        """Render ``camera``'s view of ``scene``.
 
         Parameters
         ----------
         camera:
             The calibrated camera (its ``name`` labels the truth and selects occluders).
-        world:
-            The world state.
+        scene:
+            The scene.
         degradations:
             What the camera does to the image (default: none, the exact render).
         rng:
@@ -308,22 +325,22 @@ class Renderer:
         """
         deg = Degradations.none() if degradations is None else degradations
         gen = np.random.default_rng(rng)
-        exact = self.render_exact(camera, world)
+        exact = self.render_exact(camera, scene)
         if deg.is_none:
-            return RenderedFrame(image=exact, truth=self.truth(camera, world))
+            return RenderedFrame(image=exact, truth=self.truth(camera, scene))
         noise = self._noise(exact.shape, gen) if deg.noise_sigma > 0 else None
         image = degrade(exact, self._gain(camera, deg), deg, noise)
-        return RenderedFrame(image=image, truth=self.truth(camera, world))
+        return RenderedFrame(image=image, truth=self.truth(camera, scene))
 
 
 def _key(camera: CameraModel) -> tuple[object, ...]:
     return (camera.K.tobytes(), camera.dist.tobytes(), camera.image_size, camera.rvec.tobytes(), camera.tvec.tobytes())
 
 
-def marker_centres(markers: MarkerConfig, world: WorldState) -> tuple[np.ndarray, np.ndarray]:
+def marker_centres(markers: MarkerConfig, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
     """``(N, 2)`` world ``(X, Y)`` of the body and heading disc centres (on the marker plane), metres."""
-    body = np.asarray(world.xy, dtype=np.float64).reshape(-1, 2)
-    direction = np.column_stack([np.cos(world.theta), np.sin(world.theta)])
+    body = np.asarray(scene.xy, dtype=np.float64).reshape(-1, 2)
+    direction = np.column_stack([np.cos(scene.theta), np.sin(scene.theta)])
     return body, body + markers.heading_offset_m * direction
 
 
@@ -348,14 +365,14 @@ def _distractor_layers(items: list[Distractor]) -> Iterator[Discs | Cylinders]:
         )
 
 
-def _hidden(camera: CameraModel, points: np.ndarray, world: WorldState, height: float) -> np.ndarray:
+def _hidden(camera: CameraModel, points: np.ndarray, scene: Scene, height: float) -> np.ndarray:
     """``(M,)`` bool: world points at ``height`` hidden from ``camera`` by occluders or taller objects."""
     hidden = np.zeros(points.shape[0], dtype=bool)
     c = camera.center
     if not c[2] > height:
         return hidden
-    occ: list[Occluder] = [o for o in world.occluders if o.seen_by(camera.name) and o.height_m > height]
-    tall = [d for d in world.distractors if d.height_m > height]
+    occ: list[Occluder] = [o for o in scene.occluders if o.seen_by(camera.name) and o.height_m > height]
+    tall = [d for d in scene.distractors if d.height_m > height]
     xy = points[:, :2]
     towards = c[:2] - xy  # ground track of the ray from the point up to the camera, per metre of rise
     rise = c[2] - height

@@ -1,4 +1,4 @@
-"""Frame sources: everything the tracker can take images from, behind one interface.
+"""Frame sources: the interface, and the sources that read images from cameras and files.
 
 A :class:`FrameSource` gives :class:`~vision.frames.Frame` objects with ``read()`` until it is
 exhausted (then ``None``), closes with ``close()``, is a context manager and iterates over its
@@ -11,10 +11,12 @@ frames. Implementations:
     A video file (any container OpenCV reads, e.g. MJPG in AVI).
 :class:`ImageFolderSource`
     A folder (or glob) of image files, sorted by name, timed by a sidecar or a fixed period.
-:class:`SyntheticSource`
-    The synthetic renderer's view of a stream of world states (with truth on every frame).
 :class:`ReplaySource`
-    One camera of a frame dataset (:mod:`vision.dataset`), with its times and truth.
+    One camera of a frame dataset (:mod:`vision.dataset`, ``docs/datasets.md``), with its times
+    and truth.
+
+The synthetic renderer's cameras (:class:`~vision.synthetic_sources.SyntheticSource`) live in
+:mod:`vision.synthetic_sources`: they render scenes rather than read images.
 
 Timestamps are seconds on the run clock at mid-exposure. Errors are :class:`~vision.errors.SourceError`
 naming the device or file.
@@ -24,10 +26,9 @@ from __future__ import annotations
 
 import csv
 import glob as globmod
-import itertools
 import math
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from os import PathLike
 from pathlib import Path
 from types import TracebackType
@@ -38,11 +39,9 @@ import numpy as np
 
 from calibration.camera import CameraModel
 from vision.dataset import load_dataset
-from vision.degrade import Degradations
 from vision.errors import SourceError
 from vision.frames import Frame
-from vision.render import Renderer
-from vision.world import FrameTruth, WorldState
+from vision.truth import FrameTruth
 
 #: Image file suffixes an :class:`ImageFolderSource` picks up.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -72,7 +71,7 @@ class FrameSource(Protocol):
     def __iter__(self) -> Iterator[Frame]: ...
 
 
-class _Source:
+class FrameSourceBase:
     """Shared context-manager and iteration behaviour of the sources."""
 
     camera: str
@@ -83,7 +82,7 @@ class _Source:
     def close(self) -> None:
         """Release resources (nothing to release by default)."""
 
-    def __enter__(self) -> _Source:
+    def __enter__(self) -> FrameSourceBase:
         return self
 
     def __exit__(
@@ -110,7 +109,7 @@ def _as_bgr(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
-class OpenCVDeviceSource(_Source):
+class OpenCVDeviceSource(FrameSourceBase):
     """A live camera through OpenCV (V4L2 on Linux).
 
     Parameters
@@ -219,7 +218,7 @@ class OpenCVDeviceSource(_Source):
             self._cap = None
 
 
-class VideoFileSource(_Source):
+class VideoFileSource(FrameSourceBase):
     """Frames of a video file, timed by their position in it.
 
     Parameters
@@ -325,7 +324,7 @@ def _read_sidecar(path: Path) -> dict[str, float]:
     return out
 
 
-class ImageFolderSource(_Source):
+class ImageFolderSource(FrameSourceBase):
     """Image files, sorted by name, one frame each.
 
     Parameters
@@ -449,92 +448,3 @@ class ReplaySource(ImageFolderSource):
     def calibration(self) -> CameraModel:
         """The camera's calibration from the dataset."""
         return self.dataset.camera(self.camera)
-
-
-# ---------------------------------------------------------------------- synthetic
-
-
-class SyntheticSource(_Source):
-    """A camera's rendered view of a stream of world states; every frame carries its truth.
-
-    Parameters
-    ----------
-    renderer:
-        The renderer (its marker configuration is what the robots wear).
-    camera:
-        The calibrated camera; its ``name`` names the frames.
-    worlds:
-        World states in time order (a list, or a generator such as
-        :func:`vision.motion.random_motion` sliced with :func:`itertools.islice`); each state's
-        ``t`` becomes the frame's timestamp.
-    degradations:
-        What the camera does to its images (default: none). The attribute of the same name may be
-        reassigned between reads: a lighting change or a white-balance jump in mid-run.
-    rng:
-        Seed or generator of the sensor noise.
-    fail_after:
-        After this many frames the camera goes dark: ``read()`` returns ``None`` (the world
-        stream is still consumed, so sources sharing it stay in step).
-    """
-
-    def __init__(
-        self,
-        renderer: Renderer,
-        camera: CameraModel,
-        worlds: Iterable[WorldState],
-        degradations: Degradations | None = None,
-        *,
-        rng: np.random.Generator | int | None = None,
-        fail_after: int | None = None,
-    ) -> None:
-        self.renderer = renderer
-        self.model = camera
-        self.camera = camera.name
-        self.degradations = degradations if degradations is not None else Degradations.none()
-        self._worlds: Iterator[WorldState] | None = iter(worlds)
-        self._rng = np.random.default_rng(rng)
-        self._fail_after = fail_after
-        self._index = 0
-
-    def read(self) -> Frame | None:
-        """Render the next world state; ``None`` when the stream ends or the camera went dark."""
-        if self._worlds is None:
-            return None
-        world = next(self._worlds, None)
-        if world is None:
-            self._worlds = None
-            return None
-        if self._fail_after is not None and self._index >= self._fail_after:
-            self._index += 1
-            return None
-        rendered = self.renderer.render(self.model, world, self.degradations, self._rng)
-        frame = Frame(
-            image=rendered.image, timestamp=world.t, camera=self.camera, index=self._index, truth=rendered.truth
-        )
-        self._index += 1
-        return frame
-
-    def close(self) -> None:
-        """Stop; further reads return ``None``."""
-        self._worlds = None
-
-
-def synthetic_sources(
-    renderer: Renderer,
-    cameras: Sequence[CameraModel],
-    worlds: Iterable[WorldState],
-    degradations: Degradations | None = None,
-    *,
-    rng: np.random.Generator | int | None = None,
-) -> tuple[SyntheticSource, ...]:
-    """One :class:`SyntheticSource` per camera, all seeing the same world stream.
-
-    The stream is shared (:func:`itertools.tee`), so read the sources in step (one frame from
-    each per tick); each camera gets its own noise generator spawned from ``rng``.
-    """
-    streams = itertools.tee(iter(worlds), len(cameras))
-    gens = np.random.default_rng(rng).spawn(len(cameras))
-    return tuple(
-        SyntheticSource(renderer, cam, stream, degradations, rng=gen)
-        for cam, stream, gen in zip(cameras, streams, gens, strict=True)
-    )

@@ -3,7 +3,7 @@
 One tick: for each camera that delivered a fresh frame, detect the colour blobs
 (:mod:`vision.detect`), pair them into markers (:mod:`vision.identify`), map the disc centres
 onto the marker plane (:mod:`vision.geometry`); then assign the markers to the robots' tracks,
-fuse the cameras (:mod:`vision.fusion`) and update the tracks (:mod:`vision.tracking`).
+fuse the cameras (:mod:`vision.fusion`) and update the tracks (:mod:`vision.tracks`).
 
 Detection runs on the whole frame every ``full_frame_every`` ticks, whenever nothing is tracked
 yet or a track has no velocity estimate yet (just born); in between only patches around the
@@ -34,7 +34,7 @@ from vision.geometry import PlaneMap, poses_from_plane
 from vision.identify import IdentifyConfig, Identifier, Markers
 from vision.markers import MarkerConfig
 from vision.poses import CameraHealth, PoseSet, TrackerHealth, quality_from_error
-from vision.tracking import Measurements, TrackingConfig, TrackTable
+from vision.tracks import Measurements, TrackingConfig, TrackTable
 
 if TYPE_CHECKING:
     from vision.sources import FrameSource

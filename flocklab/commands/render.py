@@ -1,6 +1,6 @@
 """``flocklab render``: write a synthetic frame dataset (frames + truth) to test settings on.
 
-The dataset (layout in :mod:`vision.dataset`) holds what two (or more) calibrated cameras see of
+The dataset (layout in ``docs/datasets.md`` and :mod:`vision.dataset`) holds what two (or more) calibrated cameras see of
 robots moving on the table, rendered with the marker configuration, with realistic camera
 degradations, plus the truth of every frame and the calibration files. ``flocklab track`` and any
 other tool can read it back (:class:`vision.sources.ReplaySource`).
@@ -20,16 +20,19 @@ import numpy as np
 from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
 from calibration.files import load_camera
+from control.errors import ConfigError
 from flocklab.cli import CliError
 from flocklab.progress import Progress
+from flocklab.scenes import random_scene, table_bounds
 from vision.dataset import IMAGE_FORMATS, format_rig, frame_name, save_cameras, truth_line
 from vision.degrade import Degradations
 from vision.errors import MarkerConfigError, VisionError
-from vision.markers import MarkerConfig, default_markers, load_markers, markers_to_toml
-from vision.motion import circle_motion, random_motion, random_placement
+from vision.marker_files import load_markers, markers_to_toml
+from vision.markers import MarkerConfig, default_markers
+from vision.motion import circle_motion, random_motion
 from vision.render import Renderer
 from vision.rig import synthetic_rig
-from vision.world import Distractor, WorldState
+from vision.scene import Distractor, Scene
 
 DEGRADATIONS = {"none": Degradations.none, "realistic": Degradations.realistic, "harsh": Degradations.harsh}
 MOTIONS = ("random", "circle", "static")
@@ -108,7 +111,7 @@ def _cameras(args: argparse.Namespace) -> tuple[CameraModel, ...]:
 
 
 def _cups(
-    n: int, args: argparse.Namespace, worlds: list[WorldState], rng: np.random.Generator
+    n: int, args: argparse.Namespace, worlds: list[Scene], rng: np.random.Generator
 ) -> tuple[Distractor, ...]:
     """``n`` red cups placed where no robot ever comes closer than 0.1 m."""
     if n <= 0:
@@ -129,24 +132,26 @@ def _cups(
     return tuple(cups)
 
 
-def _worlds(args: argparse.Namespace, markers: MarkerConfig, rng: np.random.Generator) -> list[WorldState]:
+def _worlds(args: argparse.Namespace, markers: MarkerConfig, rng: np.random.Generator) -> list[Scene]:
     ids = markers.ids
     n = ids.shape[0]
     try:
         if args.motion == "random":
-            stream = random_motion(n, ids=ids, table=tuple(args.table), period=args.period, speed=args.speed, rng=rng)
+            start = random_scene(ids, table=args.table, rng=rng)
+            stream = random_motion(start, period=args.period, speed=args.speed, rng=rng)
         elif args.motion == "circle":
             radius = max(0.25, 0.12 * n / math.pi)
             if radius > min(args.table) / 2 - 0.06:
                 raise CliError(
                     f"--motion circle: {n} robots need a circle of {radius:.2f} m, more than the table holds"
                 )
-            stream = circle_motion(n, ids=ids, radius=radius, period=args.period, speed=args.speed)
+            stream = circle_motion(n, ids=ids, radius=radius, period=args.period, speed=args.speed,
+                                   bounds=table_bounds(args.table))
         else:
-            xy, theta = random_placement(n, table=tuple(args.table), rng=rng)
-            stream = (WorldState(t=k * args.period, ids=ids, xy=xy, theta=theta) for k in itertools.count())
+            still = random_scene(ids, table=args.table, rng=rng)
+            stream = (dataclasses.replace(still, t=k * args.period) for k in itertools.count())
         return list(itertools.islice(stream, args.frames))
-    except VisionError as exc:
+    except (ConfigError, VisionError) as exc:
         raise CliError(f"--robots: {exc}") from None
 
 
@@ -171,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
     worlds = _worlds(args, markers, seeds[0])
     cups = _cups(args.cups, args, worlds, seeds[0])
     if cups:
-        worlds = [WorldState(t=w.t, ids=w.ids, xy=w.xy, theta=w.theta, distractors=cups) for w in worlds]
+        worlds = [dataclasses.replace(w, distractors=cups) for w in worlds]
     degradations = DEGRADATIONS[args.degrade]()
     renderer = Renderer(markers, table=tuple(args.table), rng=seeds[1])
     noise = seeds[2].spawn(len(cameras))

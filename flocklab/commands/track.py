@@ -34,22 +34,17 @@ from calibration.errors import CalibrationError
 from calibration.files import load_camera
 from flocklab.cli import CliError
 from flocklab.progress import Progress
+from flocklab.scenes import random_walk
 from vision.dataset import load_dataset
 from vision.degrade import Degradations
 from vision.errors import MarkerConfigError, SourceError, VisionError
-from vision.markers import MarkerConfig, default_markers, load_markers
-from vision.motion import random_motion
+from vision.marker_files import load_markers
+from vision.markers import MarkerConfig, default_markers
 from vision.poses import PoseSet
 from vision.render import Renderer
 from vision.rig import synthetic_rig
-from vision.sources import (
-    FrameSource,
-    ImageFolderSource,
-    OpenCVDeviceSource,
-    ReplaySource,
-    VideoFileSource,
-    synthetic_sources,
-)
+from vision.sources import FrameSource, ImageFolderSource, OpenCVDeviceSource, ReplaySource, VideoFileSource
+from vision.synthetic_sources import synthetic_sources
 from vision.tracker import Tracker
 
 DEGRADATIONS = {"none": Degradations.none, "realistic": Degradations.realistic}
@@ -136,9 +131,7 @@ def _open(args: argparse.Namespace) -> tuple[list[CameraModel], MarkerConfig, li
         if not (math.isfinite(args.speed) and args.speed > 0):
             raise CliError(f"--speed: must be a positive speed in m/s, got {args.speed}")
         renderer = Renderer(markers, rng=args.seed)
-        worlds = random_motion(
-            len(markers.robots), ids=markers.ids, speed=args.speed, period=args.period, rng=args.seed
-        )
+        worlds = random_walk(markers.ids, speed=args.speed, period=args.period, rng=args.seed)
         sources = list(synthetic_sources(renderer, cams, worlds, DEGRADATIONS[args.degrade](), rng=args.seed))
         return cams, markers, sources, 100 if args.ticks is None else args.ticks
     if len(src) == 1 and (Path(src[0]) / "rig.yaml").is_file():

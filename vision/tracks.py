@@ -1,4 +1,5 @@
-"""Tracks with persistent identities: colour code, motion gate, assignment, coasting, loss.
+"""The track table: one track per robot, Hungarian association by colour code and motion gate,
+constant-velocity prediction, coasting and loss.
 
 Every robot of the marker configuration has one track, indexed by its row in the configuration.
 A marker measured by a camera carries the identity of its colour pair; it may update only the
@@ -25,6 +26,7 @@ from scipy.optimize import linear_sum_assignment
 
 from vision.errors import VisionError
 from vision.fusion import Fused, fuse
+from vision.poses import wrap_angle
 
 _BIG = 1e9
 _TIME_EPS = 1e-6
@@ -123,11 +125,6 @@ class TrackUpdate:
     lost: np.ndarray
     lost_now: np.ndarray
     fused: Fused
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles wrapped to (-pi, pi] (radians)."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2 * np.pi)
 
 
 class TrackTable:

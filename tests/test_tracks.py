@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from vision.errors import VisionError
-from vision.tracking import Measurements, TrackingConfig, TrackTable, wrap_angle
+from vision.poses import wrap_angle
+from vision.tracks import Measurements, TrackingConfig, TrackTable
 
 DT = 0.1
 
@@ -152,10 +153,17 @@ def test_association_does_not_depend_on_the_order_of_the_markers(n: int, seed: i
         np.testing.assert_allclose(ua.xy, xy)
 
 
+def test_wrap_angle_keeps_to_minus_pi_inclusive() -> None:
+    edges = np.array([np.pi, -np.pi, np.nextafter(-np.pi, -4.0), 3 * np.pi, -3 * np.pi, np.nan])
+    w = wrap_angle(edges)
+    assert np.all((w[:-1] >= -np.pi) & (w[:-1] < np.pi)) and np.isnan(w[-1])
+    assert w[0] == -np.pi and w[1] == -np.pi
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.floats(-50, 50, allow_subnormal=False))
 def test_wrap_angle(a: float) -> None:
     w = float(wrap_angle(np.array(a)))
-    assert -np.pi < w <= np.pi
+    assert -np.pi <= w < np.pi
     assert np.cos(w) == pytest.approx(np.cos(a), abs=1e-9)
     assert np.sin(w) == pytest.approx(np.sin(a), abs=1e-9)
