@@ -1,11 +1,12 @@
 """The frame dataset: rendered (or recorded) frames of several cameras with their times and truth.
 
 ``flocklab render`` writes it; :class:`vision.sources.ReplaySource` reads it back; any tool that
-reads PNG/JPEG and JSON can use it. Layout of a dataset folder::
+reads PNG/JPEG and JSON can use it. ``docs/datasets.md`` describes the format in full. Layout of
+a dataset folder::
 
     rig.yaml                  the index (below)
     cam0.yaml, cam1.yaml      each camera's calibration (calibration.files format)
-    markers.toml              the marker configuration the robots wear (vision.markers format)
+    markers.toml              the marker configuration the robots wear (docs/markers.md)
     frames/cam0/000000.png    frame 0 of cam0 (PNG, or JPEG with image_format "jpg")
     frames/cam1/000000.png
     truth.jsonl               one JSON object per frame index, in order
@@ -97,7 +98,7 @@ def format_rig(
     lines = [
         "%YAML:1.0",
         "---",
-        "# flocklab frame dataset: see vision/dataset.py for the layout",
+        "# flocklab frame dataset: see docs/datasets.md for the layout",
         f"format: {_yaml_str(FORMAT)}",
         f"version: {VERSION}",
         f"frames: {int(n_frames)}",

@@ -20,8 +20,8 @@ pass per colour.
    is intensity-weighted within its mask dilated by one pixel: the weight of a pixel is its
    chroma (max - min of BGR, which a matte disc on a grey floor mixes linearly with its coverage
    of the pixel) minus the floor's chroma, so anti-aliased edge pixels count by their coverage.
-   Keeping the weights inside the blob matters: weighting over a large noisy window is several
-   times worse (see ``shared/design/VISION.md``). All moments are sums over the mosaic's
+   Keeping the weights inside the blob matters: a centroid weighted over a large noisy window
+   lands several times further off (tenths of a pixel against hundredths). All moments are sums over the mosaic's
    patches at once (numpy reductions), no per-blob Python loop.
 3. **Classify** each blob by the mean hue (on the circle), saturation and value of its pixels in
    a 5x5 window at its centroid, against the colour classes (nearest hue centre within its
