@@ -126,7 +126,7 @@ def _nan_to_none(rows: np.ndarray) -> list[Any]:
 
 
 def truth_line(index: int, truths: Sequence[FrameTruth]) -> str:
-    """One ``truth.jsonl`` line for frame ``index`` from each camera's truth (same world state)."""
+    """One ``truth.jsonl`` line for frame ``index`` from each camera's truth (same scene)."""
     first = truths[0]
     doc = {
         "index": int(index),

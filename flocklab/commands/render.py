@@ -1,8 +1,9 @@
 """``flocklab render``: write a synthetic frame dataset (frames + truth) to test settings on.
 
-The dataset (layout in ``docs/datasets.md`` and :mod:`vision.dataset`) holds what two (or more) calibrated cameras see of
-robots moving on the table, rendered with the marker configuration, with realistic camera
-degradations, plus the truth of every frame and the calibration files. ``flocklab track`` and any
+The dataset (layout in ``docs/datasets.md`` and :mod:`vision.dataset`) holds what two (or more)
+calibrated cameras see of robots moving on the table, rendered with the marker configuration, with
+realistic camera degradations, plus the truth of every frame and the calibration files. The robots
+start where :mod:`control.placement` puts them (through :mod:`flocklab.scenes`). ``flocklab track`` and any
 other tool can read it back (:class:`vision.sources.ReplaySource`).
 """
 
@@ -111,12 +112,12 @@ def _cameras(args: argparse.Namespace) -> tuple[CameraModel, ...]:
 
 
 def _cups(
-    n: int, args: argparse.Namespace, worlds: list[Scene], rng: np.random.Generator
+    n: int, args: argparse.Namespace, scenes: list[Scene], rng: np.random.Generator
 ) -> tuple[Distractor, ...]:
     """``n`` red cups placed where no robot ever comes closer than 0.1 m."""
     if n <= 0:
         return ()
-    all_xy = np.concatenate([w.xy for w in worlds]) if worlds else np.empty((0, 2))
+    all_xy = np.concatenate([w.xy for w in scenes]) if scenes else np.empty((0, 2))
     half = np.array(args.table) / 2 - 0.06
     cups: list[Distractor] = []
     for _ in range(2000):
@@ -132,7 +133,7 @@ def _cups(
     return tuple(cups)
 
 
-def _worlds(args: argparse.Namespace, markers: MarkerConfig, rng: np.random.Generator) -> list[Scene]:
+def _scenes(args: argparse.Namespace, markers: MarkerConfig, rng: np.random.Generator) -> list[Scene]:
     ids = markers.ids
     n = ids.shape[0]
     try:
@@ -173,10 +174,10 @@ def run(args: argparse.Namespace) -> int:
     markers = _markers(args)
     cameras = _cameras(args)
     seeds = np.random.default_rng(args.seed).spawn(3)
-    worlds = _worlds(args, markers, seeds[0])
-    cups = _cups(args.cups, args, worlds, seeds[0])
+    scenes = _scenes(args, markers, seeds[0])
+    cups = _cups(args.cups, args, scenes, seeds[0])
     if cups:
-        worlds = [dataclasses.replace(w, distractors=cups) for w in worlds]
+        scenes = [dataclasses.replace(w, distractors=cups) for w in scenes]
     degradations = DEGRADATIONS[args.degrade]()
     renderer = Renderer(markers, table=tuple(args.table), rng=seeds[1])
     noise = seeds[2].spawn(len(cameras))
@@ -193,10 +194,10 @@ def run(args: argparse.Namespace) -> int:
         )
         params = [cv2.IMWRITE_JPEG_QUALITY, 95] if args.image_format == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
         with (out / "truth.jsonl").open("w", encoding="utf-8") as truth_file, Progress(args.frames, "frames") as bar:
-            for k, world in enumerate(worlds):
+            for k, scene in enumerate(scenes):
                 truths = []
                 for cam, gen in zip(cameras, noise, strict=True):
-                    frame = renderer.render(cam, world, degradations, gen)
+                    frame = renderer.render(cam, scene, degradations, gen)
                     path = out / "frames" / cam.name / frame_name(k, args.image_format)
                     if not cv2.imwrite(str(path), frame.image, params):
                         raise CliError(f"--output: cannot write {path}", 1)

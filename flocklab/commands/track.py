@@ -131,8 +131,8 @@ def _open(args: argparse.Namespace) -> tuple[list[CameraModel], MarkerConfig, li
         if not (math.isfinite(args.speed) and args.speed > 0):
             raise CliError(f"--speed: must be a positive speed in m/s, got {args.speed}")
         renderer = Renderer(markers, rng=args.seed)
-        worlds = random_walk(markers.ids, speed=args.speed, period=args.period, rng=args.seed)
-        sources = list(synthetic_sources(renderer, cams, worlds, DEGRADATIONS[args.degrade](), rng=args.seed))
+        scenes = random_walk(markers.ids, speed=args.speed, period=args.period, rng=args.seed)
+        sources = list(synthetic_sources(renderer, cams, scenes, DEGRADATIONS[args.degrade](), rng=args.seed))
         return cams, markers, sources, 100 if args.ticks is None else args.ticks
     if len(src) == 1 and (Path(src[0]) / "rig.yaml").is_file():
         try:
