@@ -25,7 +25,8 @@ from control.interface import FleetController, Obstacles, Rendezvous
 from control.noise import MeasurementNoise
 from control.olfati import OlfatiParams, OlfatiSaberController
 from control.params import NSBParams
-from control.simulator import Mission, RunSummary, random_headings, random_start, simulate
+from control.placement import random_headings, random_start
+from control.simulator import Mission, RunSummary, simulate
 from control.vehicles import HeadingMode, SingleIntegrator, Unicycle, Vehicle
 from robots.errors import RobotConfigError
 from robots.model import KheperaModel
