@@ -46,7 +46,9 @@ def wrap_angle(angle: ArrayLike) -> FloatArray:
     >>> float(wrap_angle(np.pi)) == -np.pi
     True
     """
-    return np.mod(np.asarray(angle, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
+    wrapped = np.mod(np.asarray(angle, dtype=np.float64) + np.pi, 2.0 * np.pi) - np.pi
+    # An angle just below -pi lands on +pi after rounding: fold it back to -pi.
+    return np.where(wrapped >= np.pi, wrapped - 2.0 * np.pi, wrapped)
 
 
 @dataclass(frozen=True)

@@ -196,3 +196,17 @@ def test_wrap_angle_is_in_minus_pi_to_pi_and_keeps_the_direction(a: float) -> No
     assert math.cos(w) == pytest.approx(math.cos(a), abs=1e-9)
     assert math.sin(w) == pytest.approx(math.sin(a), abs=1e-9)
     assert float(wrap_angle(math.pi)) == -math.pi
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(min_value=-1e6, max_value=1e6, allow_nan=False))
+def test_the_robot_and_the_tracker_wrap_angles_alike(a: float) -> None:
+    """robots and vision may not import each other; their one-line wraps keep one convention."""
+    from vision.poses import wrap_angle as vision_wrap
+
+    assert float(wrap_angle(a)) == float(vision_wrap(a))
+
+
+def test_an_angle_just_below_minus_pi_wraps_to_minus_pi_not_plus_pi() -> None:
+    just_below = np.nextafter(-np.pi, -np.inf)
+    assert -np.pi <= float(wrap_angle(just_below)) < np.pi
