@@ -1,1 +1,45 @@
-"""Run recordings: log format, recorder, reader, replay sources and export to rerun."""
+"""Run recordings: the run log (MCAP, JSON messages with JSON Schemas), recorder, reader, replay.
+
+A run is one ``.mcap`` file; its format is described in ``docs/recordings.md``.
+
+>>> import tempfile, pathlib
+>>> from recordings import Recorder, RunLog, build_manifest
+>>> path = pathlib.Path(tempfile.mkdtemp()) / "run.mcap"
+>>> manifest = build_manifest("doc", software_version="0", start_time="2026-01-01T00:00:00+00:00")
+>>> with Recorder(path, manifest=manifest) as rec:
+...     for k in range(3):
+...         rec.log("/metrics", {"energy": 0.0, "energy_normalized": 0.0, "delta": 0.0, "edges": 0,
+...                 "components": 1, "min_distance": None, "closest_pair": None,
+...                 "centroid_to_rendezvous": None}, tick=k, t=0.1 * k)
+...         rec.end_tick(k, 0.1 * k)
+>>> run = RunLog.open(path)
+>>> run.version, [k for k, t, msgs in run.ticks()], run.torn
+((1, 0), [0, 1, 2], None)
+"""
+
+from recordings.errors import (
+    NotARunError,
+    PayloadError,
+    RecordingError,
+    ReplayError,
+    RunExistsError,
+    SchemaVersionError,
+)
+from recordings.manifest import build_manifest
+from recordings.reader import RunLog, read_run
+from recordings.schema import SCHEMA_VERSION
+from recordings.writer import Recorder
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "NotARunError",
+    "PayloadError",
+    "RecordingError",
+    "Recorder",
+    "ReplayError",
+    "RunExistsError",
+    "RunLog",
+    "SchemaVersionError",
+    "build_manifest",
+    "read_run",
+]
