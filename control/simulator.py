@@ -98,6 +98,9 @@ class Tick:
         The controller's active tasks and their other parties (see ``ControlOutput``).
     metrics:
         Flocking metrics of the true positions.
+    measured_headings:
+        ``(N,)`` headings the vehicle's heading controller saw, radians (what a recorder needs, with
+        ``measured``, to replay the commands).
     """
 
     step: int
@@ -110,6 +113,7 @@ class Tick:
     tasks: np.ndarray
     targets: np.ndarray
     metrics: metrics.FlockMetrics
+    measured_headings: np.ndarray | None = None
 
 
 def run(
@@ -173,6 +177,7 @@ def run(
             tasks=out.tasks,
             targets=out.targets,
             metrics=metrics.measure(p, world.d, world.r, point),
+            measured_headings=measured_h,
         )
         p, h = vehicle.integrate(p, h, command, world.dt)
         clock.advance()
