@@ -50,12 +50,12 @@ def test_console_script_prints_text_poses(tmp_path: Path) -> None:
 
 def test_rerun_recording_holds_poses_and_detections(tmp_path: Path) -> None:
     out = tmp_path / "track.rrd"
-    assert main(["track", "--source", "synthetic", "--ticks", "4", "--robots", "3", "--rerun", str(out), "--json-lines"]) == 0
+    assert main(["track", "--source", "synthetic", "--ticks", "4", "--robots", "3", "--save", str(out), "--json-lines"]) == 0
     store = RrdReader(out).stream().collect()
     rows = {c.entity_path: c.num_rows for c in store.stream()}
-    for path in ("/world/robots", "/world/headings", "/cam0/blobs", "/cam1/markers"):
+    for path in ("/arena/world/robots", "/arena/world/headings", "/cameras/cam0/blobs", "/cameras/cam1/markers"):
         assert rows.get(path) == 4, rows
-    robots = next(c for c in store.stream() if c.entity_path == "/world/robots").to_record_batch()
+    robots = next(c for c in store.stream() if c.entity_path == "/arena/world/robots" and not c.is_static).to_record_batch()
     assert "tick" in robots.schema.names
     assert sorted(robots.column("tick").to_pylist()) == [0, 1, 2, 3]
 

@@ -13,8 +13,10 @@ Sources (``--source``):
 
 Output: one block of lines per tick on standard output (robot, x and y in metres, heading in
 degrees, age, quality), or one JSON object per tick with ``--json-lines`` (the fields of
-:meth:`vision.poses.PoseSet.to_dict`, SI units). ``--rerun out.rrd`` also saves the poses, the
-headings and each camera's detections to a rerun recording.
+:meth:`vision.poses.PoseSet.to_dict`, SI units). ``--save out.rrd``, ``--spawn`` or ``--serve`` also
+send the poses, the headings and each camera's detections to rerun
+(:class:`recordings.rerun_live.LiveRerunLog`: a viewer that goes away is reported once and the
+tracking goes on).
 """
 
 from __future__ import annotations
@@ -27,13 +29,15 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-import numpy as np
 
 from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
 from calibration.files import load_camera
 from flocklab.cli import CliError
 from flocklab.progress import Progress
+from flocklab.viewer_options import add_viewer_options, viewer_target
+from recordings.errors import RecordingError
+from recordings.rerun_live import LiveRerunLog
 from vision.dataset import load_dataset
 from vision.degrade import Degradations
 from vision.errors import MarkerConfigError, SourceError, VisionError
@@ -74,8 +78,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         "folder per camera, or one dataset folder from 'flocklab render'")
     parser.add_argument("--json-lines", action="store_true",
                         help="print one JSON object per tick (SI units) instead of text")
-    parser.add_argument("--rerun", type=Path, metavar="OUT.rrd",
-                        help="also save poses and detections to this rerun recording")
     parser.add_argument("--ticks", type=int, metavar="N",
                         help="stop after N ticks (default: 100 with --source synthetic, else until "
                         "the sources end)")
@@ -89,6 +91,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument("--period", type=float, default=0.1,
                         help="time between frames of image folders without timestamps.csv, and "
                         "of the synthetic run, seconds (default: 0.1)")
+    add_viewer_options(parser)
     parser.set_defaults(handler=run)
 
 
@@ -195,49 +198,13 @@ def _text(poses: PoseSet, names: Sequence[str]) -> str:
     return "\n".join([head, *rows])
 
 
-class _RerunLog:
-    """Poses, headings and detections of every tick in a rerun recording saved to a file."""
-
-    def __init__(self, path: Path, heading_m: float) -> None:
-        import rerun as rr
-
-        self.rr = rr
-        self.heading_m = heading_m
-        self.rec = rr.RecordingStream("flocklab_track")
-        self.rec.save(path)
-
-    def log(self, tick: int, poses: PoseSet, tracker: Tracker) -> None:
-        rr, rec = self.rr, self.rec
-        rec.set_time("tick", sequence=tick)
-        rec.set_time("time", duration=poses.t)
-        labels = [str(int(i)) for i in poses.ids]
-        rec.log("world/robots", rr.Points2D(poses.xy, labels=labels, class_ids=poses.ids, radii=0.035))
-        vec = self.heading_m * np.column_stack([np.cos(poses.theta), np.sin(poses.theta)])
-        rec.log("world/headings", rr.Arrows2D(vectors=vec, origins=poses.xy, class_ids=poses.ids))
-        dis = poses.health.disagreement_m
-        if not math.isnan(dis):
-            rec.log("health/disagreement_m", rr.Scalars(dis))
-        for cam in tracker.last:
-            if cam.blobs is None or cam.markers is None:
-                continue
-            rec.log(f"{cam.camera}/blobs", rr.Points2D(cam.blobs.uv, class_ids=cam.blobs.colour, radii=2.0))
-            rec.log(
-                f"{cam.camera}/markers",
-                rr.Arrows2D(vectors=cam.markers.head_uv - cam.markers.body_uv, origins=cam.markers.body_uv,
-                            labels=[str(int(i)) for i in cam.markers.ids]),
-            )
-
-    def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
-
-
 def run(args: argparse.Namespace) -> int:
     """Track until the sources end or ``--ticks`` ticks; returns the exit code."""
     if args.ticks is not None and args.ticks < 1:
         raise CliError(f"--ticks: must be at least 1, got {args.ticks}")
     if not (math.isfinite(args.period) and args.period > 0):
         raise CliError(f"--period: must be a positive time in seconds, got {args.period}")
+    target = viewer_target(args)
     cams, markers, sources, limit = _open(args)
     log = None
     try:
@@ -245,8 +212,14 @@ def run(args: argparse.Namespace) -> int:
             tracker = Tracker(cams, markers)
         except VisionError as exc:
             raise CliError(f"--markers/--calib: {exc}") from None
-        if args.rerun is not None:
-            log = _RerunLog(args.rerun, markers.heading_offset_m)
+        if target is not None:
+            try:
+                log = LiveRerunLog(target, cameras=tracker.names, robot_ids=markers.ids,
+                                   heading_m=markers.heading_offset_m)
+            except RecordingError as exc:
+                raise CliError(f"--save: {exc}") from None
+            if target.url is not None:
+                print(f"flocklab track: streaming to {target.describe()}", file=sys.stderr)
         # Live cameras deliver at their own rate: take one tick per vision period.
         live = any(isinstance(s, OpenCVDeviceSource) for s in sources)
         stream = tracker.track(sources, pace=live)
@@ -259,7 +232,8 @@ def run(args: argparse.Namespace) -> int:
                 else:
                     print(_text(poses, tracker.names), flush=True)
                 if log is not None:
-                    log.log(tick, poses, tracker)
+                    log.log_poses(tick, poses)
+                    log.log_cameras(tick, poses.t, tracker.last)
                 bar.update()
     except SourceError as exc:
         raise CliError(f"--source: {exc}", 1) from None
