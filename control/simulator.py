@@ -231,6 +231,7 @@ def simulate(
     rng: np.random.Generator | int | None = None,
     threshold: float = 0.01,
     progress: Callable[[int, int], None] | None = None,
+    on_tick: Callable[[Tick], None] | None = None,
 ) -> RunSummary:
     """Run :func:`run` to the end and summarise it.
 
@@ -240,6 +241,8 @@ def simulate(
         Level of the normalised deviation energy ``E / d^2`` for the convergence time.
     progress:
         Called with ``(done, total)`` ticks after each tick.
+    on_tick:
+        Called with every :class:`Tick` as it is produced (a recorder).
     """
     if steps < 1:
         raise ConfigError(f"steps must be >= 1, got {steps}")
@@ -250,6 +253,8 @@ def simulate(
     collisions = 0
     worst_components = 0
     for tick in run(controller, vehicle, positions, headings, world, steps, rng=rng):
+        if on_tick is not None:
+            on_tick(tick)
         m = tick.metrics
         tracker.update(tick.t, m.deviation_energy_normalized)
         connected.update(tick.t, m.components)

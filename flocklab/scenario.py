@@ -25,7 +25,7 @@ from control.metrics import ROBOT_DIAMETER
 from control.noise import MeasurementNoise
 from control.olfati import OlfatiParams, OlfatiSaberController
 from control.params import NSBParams
-from control.simulator import RunSummary, World, random_headings, random_start, simulate
+from control.simulator import RunSummary, Tick, World, random_headings, random_start, simulate
 from control.vehicles import HeadingMode, SingleIntegrator, Unicycle, Vehicle, VehicleLimits
 
 VEHICLES = ("integrator", "unicycle")
@@ -195,14 +195,20 @@ class Scenario:
 
 
 def simulate_scenario(
-    scenario: Scenario, *, progress: Callable[[int, int], None] | None = None
+    scenario: Scenario,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    on_tick: Callable[[Tick], None] | None = None,
 ) -> RunSummary:
-    """Run a scenario from its seed: the random start and the noise both come from ``seed``."""
+    """Run a scenario from its seed: the random start and the noise both come from ``seed``.
+
+    ``on_tick`` receives every :class:`control.simulator.Tick` (a recorder).
+    """
     rng = np.random.default_rng(scenario.seed)
     positions, headings = scenario.start(rng)
     return simulate(scenario.make_controller(), scenario.make_vehicle(), positions, headings,
                     scenario.make_world(), scenario.steps, rng=rng,
-                    threshold=scenario.convergence_threshold, progress=progress)
+                    threshold=scenario.convergence_threshold, progress=progress, on_tick=on_tick)
 
 
 def _check(ok: bool, name: str, value: Any, rule: str) -> None:

@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 from control.errors import ConfigError
@@ -13,6 +14,7 @@ from control.simulator import RunSummary
 from flocklab import scenario as scen
 from flocklab.cli import CliError
 from flocklab.progress import Progress
+from recordings.errors import RecordingError, RunExistsError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -47,6 +49,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="measurement noise of the paper's vision system (0.5 cm, 1 deg)")
     parser.add_argument("--delay", type=int, metavar="TICKS", help="measurement delay in control periods")
     parser.add_argument("--json", action="store_true", help="print one JSON object (SI units) instead of a summary")
+    parser.add_argument("--record", type=Path, metavar="RUN.mcap",
+                        help="record every tick to this run log (see docs/recordings.md)")
+    parser.add_argument("--record-frames-every", type=int, metavar="N",
+                        help="with --record: also render the two synthetic cameras every N ticks and "
+                        "record their JPEG frames (2-D scenarios, at most 30 robots)")
+    parser.add_argument("--overwrite", action="store_true", help="with --record: replace an existing run file")
     parser.set_defaults(handler=run)
 
 
@@ -161,11 +169,28 @@ def _summary_text(data: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     """Handler of ``flocklab sim``."""
     sc = _scenario(args)
+    every = args.record_frames_every
+    if every is not None and args.record is None:
+        raise CliError("--record-frames-every: needs --record RUN.mcap")
+    if every is not None and every < 1:
+        raise CliError(f"--record-frames-every {every}: must be >= 1")
     try:
         with Progress(sc.steps, "steps") as bar:
-            summary = scen.simulate_scenario(sc, progress=bar.update_to)
+            if args.record is None:
+                summary = scen.simulate_scenario(sc, progress=bar.update_to)
+            else:
+                from flocklab.recording import record_simulation
+
+                summary = record_simulation(sc, args.record, overwrite=args.overwrite, frames_every=every,
+                                            progress=bar.update_to)
     except ConfigError as exc:
         raise CliError(str(exc), 2) from None
+    except ValueError as exc:
+        raise CliError(f"--record-frames-every: {exc}") from None
+    except RunExistsError as exc:
+        raise CliError(f"--record: {exc} (--overwrite replaces it)", 2) from None
+    except RecordingError as exc:
+        raise CliError(f"--record: {exc}", 1) from None
     data = report(sc, summary)
     if args.json:
         json.dump(data, sys.stdout)

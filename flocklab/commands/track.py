@@ -55,6 +55,8 @@ from vision.sources import (
     synthetic_sources,
 )
 from vision.tracker import Tracker
+from flocklab.recording import TrackRecording, markers_document, track_manifest
+from recordings.errors import RecordingError, RunExistsError
 
 DEGRADATIONS = {"none": Degradations.none, "realistic": Degradations.realistic}
 
@@ -92,6 +94,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         help="time between frames of image folders without timestamps.csv, and "
                         "of the synthetic run, seconds (default: 0.1)")
     add_viewer_options(parser)
+    parser.add_argument("--record", type=Path, metavar="RUN.mcap",
+                        help="record poses, detections and events of every tick to this run log "
+                        "(see docs/recordings.md)")
+    parser.add_argument("--record-frames-every", type=int, metavar="N",
+                        help="with --record: also record every camera's frame (JPEG) every N ticks")
+    parser.add_argument("--overwrite", action="store_true", help="with --record: replace an existing run file")
     parser.set_defaults(handler=run)
 
 
@@ -205,8 +213,12 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.period) and args.period > 0):
         raise CliError(f"--period: must be a positive time in seconds, got {args.period}")
     target = viewer_target(args)
+    every = args.record_frames_every
+    if every is not None and (args.record is None or every < 1):
+        raise CliError(f"--record-frames-every {every}: needs --record and N >= 1")
     cams, markers, sources, limit = _open(args)
     log = None
+    recorder = None
     try:
         try:
             tracker = Tracker(cams, markers)
@@ -220,6 +232,8 @@ def run(args: argparse.Namespace) -> int:
                 raise CliError(f"--save: {exc}") from None
             if target.url is not None:
                 print(f"flocklab track: streaming to {target.describe()}", file=sys.stderr)
+        if args.record is not None:
+            recorder, sources = _recorder(args, cams, markers, sources)
         # Live cameras deliver at their own rate: take one tick per vision period.
         live = any(isinstance(s, OpenCVDeviceSource) for s in sources)
         stream = tracker.track(sources, pace=live)
@@ -234,6 +248,8 @@ def run(args: argparse.Namespace) -> int:
                 if log is not None:
                     log.log_poses(tick, poses)
                     log.log_cameras(tick, poses.t, tracker.last)
+                if recorder is not None:
+                    recorder.record(tick, poses, tracker.last)
                 bar.update()
     except SourceError as exc:
         raise CliError(f"--source: {exc}", 1) from None
@@ -246,4 +262,27 @@ def run(args: argparse.Namespace) -> int:
             s.close()
         if log is not None:
             log.close()
+        if recorder is not None:
+            recorder.close()
     return 0
+
+
+def _recorder(args: argparse.Namespace, cams: list[CameraModel], markers: MarkerConfig,
+              sources: list[FrameSource]) -> tuple[TrackRecording, list[FrameSource]]:
+    """The run recorder of ``--record`` and the sources, tapped when frames are recorded."""
+    synthetic = args.source == ["synthetic"]
+    config = {"source": list(args.source), "ticks": args.ticks, "period": args.period}
+    if synthetic:
+        config.update(robots=args.robots, degrade=args.degrade, speed=args.speed)
+    try:
+        document = markers_document(args.markers, args.robots) if args.markers or synthetic else None
+        rec = TrackRecording(
+            args.record, track_manifest(config=config, cameras=cams, markers=document,
+                                        robots=markers.ids.astype(int).tolist(),
+                                        seeds={"synthetic": args.seed} if synthetic else {}),
+            overwrite=args.overwrite, frames_every=args.record_frames_every)
+    except RunExistsError as exc:
+        raise CliError(f"--record: {exc} (--overwrite replaces it)") from None
+    except RecordingError as exc:
+        raise CliError(f"--record: {exc}", 1) from None
+    return rec, rec.tap(sources)
