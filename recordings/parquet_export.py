@@ -35,6 +35,7 @@ from typing import Any
 from recordings import schema
 from recordings.errors import RecordingError, RunExistsError
 from recordings.reader import RunLog
+from recordings.rerun_export import expected_ticks
 
 Progress = Callable[[int, int], None]
 
@@ -182,8 +183,7 @@ def export_parquet(
         existing = [out / f"{name}.parquet" for name in TABLES if (out / f"{name}.parquet").exists()]
         if existing:
             raise RunExistsError(f"{existing[0]}: exists; refusing to overwrite it (use --force)")
-    total = run.manifest.get("config", {}).get("steps")
-    tables = _tables(run, progress, int(total) if isinstance(total, int) else 0)
+    tables = _tables(run, progress, expected_ticks(run.manifest))
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     for name in TABLES:

@@ -351,13 +351,10 @@ def log_run(
     frames:
         Send the recorded camera frames (when the run has them).
     progress:
-        Called with ``(ticks read, expected ticks)`` while reading (``expected`` from the manifest's
-        ``config.steps`` when it has one, else the ticks read so far).
+        Called with ``(ticks read, expected ticks)`` while reading (see :func:`expected_ticks`).
     """
-    total = run.manifest.get("config", {}).get("steps")
-    total = int(total) if isinstance(total, int) else 0
     ex = _Exporter(run, rec, cameras or {}, marker_height_m, frames)
-    ex.read(progress, total)
+    ex.read(progress, expected_ticks(run.manifest))
     ex.send()
     if progress is not None:
         progress(ex.summary.ticks, ex.summary.ticks)
@@ -391,3 +388,16 @@ def run_blueprint(run: RunLog) -> Any:
     """The default blueprint for ``run``: its cameras (from the manifest) and its arena bounds."""
     bounds = run.manifest.get("config", {}).get("bounds")
     return L.blueprint(run.manifest.get("cameras", []), bounds=bounds)
+
+
+def expected_ticks(manifest: Mapping[str, Any]) -> int:
+    """Ticks the manifest says the run was set up for (``config.steps`` or ``config.scenario.steps``), else 0.
+
+    >>> expected_ticks({"config": {"scenario": {"steps": 300}}}), expected_ticks({})
+    (300, 0)
+    """
+    config = manifest.get("config") or {}
+    for steps in (config.get("steps"), (config.get("scenario") or {}).get("steps")):
+        if isinstance(steps, int) and steps > 0:
+            return steps
+    return 0
