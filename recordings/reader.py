@@ -18,7 +18,7 @@ from typing import Any
 
 import zstandard
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Metadata
+from mcap.records import Channel, DataEnd, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from recordings import schema
@@ -111,6 +111,7 @@ class RunLog:
             reader = StreamReader(f, validate_crcs=True, record_size_limit=max(1, size))
             records = reader.records
             closed = False
+            data_end = False
             manifest_seen = False
             while True:
                 try:
@@ -118,8 +119,16 @@ class RunLog:
                 except StopIteration:
                     break
                 except _TORN as exc:
-                    torn = _describe(self.path, last, good_offset, size, pending_count, f"{type(exc).__name__}: {exc}")
+                    why = f"{type(exc).__name__}: {exc}".rstrip(": ")
+                    if data_end:
+                        torn = (f"{self.path}: the summary after the data is cut or damaged ({why}); every tick "
+                                f"through {last} is intact, only the index for seeking readers is lost")
+                    else:
+                        torn = _describe(self.path, last, good_offset, size, pending_count, why)
                     break
+                if isinstance(record, DataEnd):
+                    data_end = True
+                    continue
                 if isinstance(record, Footer):
                     closed = True
                     continue
@@ -210,5 +219,6 @@ def _check_version(version: tuple[int, int], path: Path) -> None:
 
 def _describe(path: Path, last: int | None, offset: int, size: int, pending: int, why: str) -> str:
     through = f"read through tick {last}" if last is not None else "no complete tick"
-    return (f"{path}: torn tail at about byte {offset} of {size} ({why}); {through}; "
-            f"{size - offset} bytes after it lost ({pending} messages of an unfinished tick decoded)")
+    partial = f", with {pending} messages of an unfinished tick" if pending else ""
+    return (f"{path}: torn tail after byte {offset} of {size} ({why}); {through}; "
+            f"the {size - offset} bytes after it are lost{partial}")
