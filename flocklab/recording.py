@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from calibration.camera import CameraModel
-from calibration.files import format_camera
+from calibration.files import CalibrationMeta, format_camera
 from control.noise import MeasurementNoise
 from control.olfati import OlfatiParams
 from control.params import NSBParams
@@ -155,7 +155,7 @@ def sim_manifest(sc: scen.Scenario, *, frames: SimFrames | None, argv: Sequence[
                                                      "frames_every": None if frames is None else frames.every},
         markers=default_markers_dict(sc.agents) if frames is not None else None,
         robots=range(1, sc.agents + 1), cameras=frames.names if frames is not None else (),
-        calibration={} if frames is None else {c.name: format_camera(c) for c in frames.cameras}, seeds={"scenario": sc.seed}, command_line=sys.argv if argv is None else argv,
+        calibration={} if frames is None else calibration_texts(frames.cameras), seeds={"scenario": sc.seed}, command_line=sys.argv if argv is None else argv,
         start_time=start_time,
     )
 
@@ -169,9 +169,10 @@ def record_simulation(
     argv: Sequence[str] | None = None,
     start_time: str | None = None,
     progress: Any = None,
+    jpeg_quality: int = DEFAULT_JPEG_QUALITY,
 ) -> RunSummary:
     """Simulate ``sc`` and record every tick to ``path`` (frames every ``frames_every`` ticks)."""
-    frames = None if frames_every is None else SimFrames(sc, frames_every)
+    frames = None if frames_every is None else SimFrames(sc, frames_every, jpeg_quality=jpeg_quality)
     ctx = sim_context(sc)
     with Recorder(path, manifest=sim_manifest(sc, frames=frames, argv=argv, start_time=start_time),
                   overwrite=overwrite) as rec:
@@ -215,13 +216,21 @@ class FrameTap:
             yield frame
 
 
+def calibration_texts(cameras: Sequence[CameraModel], files: Sequence[Path] | None = None) -> dict[str, str]:
+    """Camera name -> calibration file text: the files' own text when given (one per camera), else
+    the models written as calibration files (undated, so a run's bytes do not depend on the day)."""
+    if files:
+        return {c.name: Path(f).read_text(encoding="utf-8") for c, f in zip(cameras, files, strict=True)}
+    return {c.name: format_camera(c, CalibrationMeta(date=None, notes="as used by this run")) for c in cameras}
+
+
 def track_manifest(*, config: dict[str, Any], cameras: Sequence[CameraModel], markers: dict[str, Any] | None,
-                   robots: Sequence[int], seeds: dict[str, int | None],
+                   robots: Sequence[int], seeds: dict[str, int | None], calibration_files: Sequence[Path] | None = None,
                    argv: Sequence[str] | None = None) -> dict[str, Any]:
     """The manifest of a ``flocklab track`` run: the calibration of every camera as file text."""
     return build_manifest(
         "track", software_version=__version__, config=config,
-        calibration={c.name: format_camera(c) for c in cameras}, markers=markers, robots=robots,
+        calibration=calibration_texts(cameras, calibration_files), markers=markers, robots=robots,
         cameras=[c.name for c in cameras], seeds=seeds, command_line=sys.argv if argv is None else argv,
     )
 

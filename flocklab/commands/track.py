@@ -279,7 +279,8 @@ def _recorder(args: argparse.Namespace, cams: list[CameraModel], markers: Marker
         rec = TrackRecording(
             args.record, track_manifest(config=config, cameras=cams, markers=document,
                                         robots=markers.ids.astype(int).tolist(),
-                                        seeds={"synthetic": args.seed} if synthetic else {}),
+                                        seeds={"synthetic": args.seed} if synthetic else {},
+                                        calibration_files=args.calib),
             overwrite=args.overwrite, frames_every=args.record_frames_every)
     except RunExistsError as exc:
         raise CliError(f"--record: {exc} (--overwrite replaces it)") from None
