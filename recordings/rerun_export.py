@@ -393,6 +393,7 @@ def run_blueprint(run: RunLog) -> Any:
 def expected_ticks(manifest: Mapping[str, Any]) -> int:
     """Ticks the manifest says the run was set up for (``config.steps`` or ``config.scenario.steps``), else 0.
 
+    >>> from recordings.rerun_export import expected_ticks
     >>> expected_ticks({"config": {"scenario": {"steps": 300}}}), expected_ticks({})
     (300, 0)
     """

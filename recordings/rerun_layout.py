@@ -24,6 +24,7 @@ world coordinates (what a hover or a query shows), and the one static transform 
 ``/arena/world`` to the view's origin ``/arena`` mirrors y, so a robot at +y is drawn above the
 origin and headings turn counter-clockwise on screen. :func:`world_to_view` states the same map.
 
+>>> from recordings.rerun_layout import robot_path, world_to_view
 >>> world_to_view([[0.0, 0.5]]).tolist()
 [[0.0, -0.5]]
 >>> robot_path("series/speed", 3)

@@ -5,6 +5,7 @@ The options follow rerun's own convention (``--save out.rrd | --spawn | --serve`
 127.0.0.1 unless a host is given, where rerun's server binds every interface (0.0.0.0): a run
 should not be visible to the whole lab network by default.
 
+>>> from recordings.rerun_sinks import ViewerTarget
 >>> ViewerTarget(save="run.rrd").describe()
 'rerun recording run.rrd'
 >>> ViewerTarget(serve=True).describe()
