@@ -1,6 +1,9 @@
 """Run recordings: the run log (MCAP, JSON messages with JSON Schemas), recorder, reader, replay.
 
-A run is one ``.mcap`` file; its format is described in ``docs/recordings.md``.
+A run is one ``.mcap`` file; its format is described in ``docs/recordings.md``. Record with
+:class:`Recorder` (``log`` messages of a tick, then ``end_tick``), read with :class:`RunLog`, replay
+poses through the controllers with :func:`recontrol` and frames through the tracker with
+:class:`RecordedFrameSource`.
 
 >>> import tempfile, pathlib
 >>> from recordings import Recorder, RunLog, build_manifest
@@ -27,6 +30,7 @@ from recordings.errors import (
 )
 from recordings.manifest import build_manifest
 from recordings.reader import RunLog, read_run
+from recordings.replay import RecordedFrameSource, compare_commands, recontrol, recorded_sources
 from recordings.schema import SCHEMA_VERSION
 from recordings.writer import Recorder
 
@@ -35,11 +39,15 @@ __all__ = [
     "NotARunError",
     "PayloadError",
     "RecordingError",
+    "RecordedFrameSource",
     "Recorder",
     "ReplayError",
     "RunExistsError",
     "RunLog",
     "SchemaVersionError",
     "build_manifest",
+    "compare_commands",
     "read_run",
+    "recontrol",
+    "recorded_sources",
 ]
