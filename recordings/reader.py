@@ -146,8 +146,9 @@ class RunLog:
                     manifest_seen = True
                     good_offset = f.tell()
                     continue
+                keep = topic == schema.TICK or wanted is None or topic in wanted
                 try:
-                    payload = json.loads(record.data)
+                    payload = json.loads(record.data) if keep else None
                 except ValueError as exc:
                     torn = _describe(self.path, last, good_offset, size, pending_count, f"{topic}: bad JSON ({exc})")
                     break
@@ -159,7 +160,7 @@ class RunLog:
                     yield tick, t, out
                     continue
                 pending_count += 1
-                if wanted is None or topic in wanted:
+                if keep:
                     pending.setdefault(topic, []).append(payload)
             if torn is None and pending_count:
                 torn = (f"{self.path}: tick {'after ' + str(last) if last is not None else '0'} was not ended: "
