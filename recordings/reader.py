@@ -153,7 +153,16 @@ class RunLog:
                     torn = _describe(self.path, last, good_offset, size, pending_count, f"{topic}: bad JSON ({exc})")
                     break
                 if topic == schema.TICK:
-                    tick, t = int(payload["tick"]), float(payload["t"])
+                    try:
+                        tick, t = int(payload["tick"]), float(payload["t"])
+                        ended = int(payload.get("ended", count))
+                    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+                        torn = _describe(self.path, last, good_offset, size, pending_count, f"bad /tick marker ({exc!r})")
+                        break
+                    if ended != count:
+                        torn = _describe(self.path, last, good_offset, size, pending_count,
+                                         f"{ended - count} ticks missing before tick {tick}: a damaged record was skipped")
+                        break
                     last, count = tick, count + 1
                     good_offset = f.tell()
                     out, pending, pending_count = pending, {}, 0

@@ -125,7 +125,8 @@ _SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     )),
     TICK: ("flocklab.Tick", _obj(
         "End-of-tick marker: every message of tick `tick` was written before it.",
-        {"tick": _INT, "t": {"type": "number", "description": "time of the tick, s, run clock"}},
+        {"tick": _INT, "t": {"type": "number", "description": "time of the tick, s, run clock"},
+         "ended": {"type": "integer", "description": "number of ticks ended before this one (0, 1, 2, ...)"}},
     )),
     POSES: ("flocklab.Poses", _obj(
         "What the fleet's sensors report this tick: the tracker's fused poses, or the simulator's "

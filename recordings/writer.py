@@ -155,7 +155,7 @@ class Recorder:
             raise PayloadError(f"{self.path}: end of tick {tick} while tick {self._tick} is in progress")
         if self._last_ended is not None and tick <= self._last_ended:
             raise PayloadError(f"{self.path}: tick {tick} ends after tick {self._last_ended}")
-        self._add(schema.TICK, {"tick": int(tick), "t": float(t)}, tick=tick, t=t)
+        self._add(schema.TICK, {"tick": int(tick), "t": float(t), "ended": self.ticks}, tick=tick, t=t)
         self._tick = None
         self._last_ended = tick
         self.ticks += 1

@@ -166,3 +166,20 @@ def test_a_damaged_byte_gives_a_report_never_a_crash(good: tuple[bytes, list], w
     damaged = bytearray(data)
     damaged[i] = value
     _check_damaged(bytes(damaged), reference)
+
+
+def test_a_chunk_skipped_as_unknown_is_reported_not_silently_lost(tmp_path: Path) -> None:
+    """A damaged opcode makes MCAP's stream reader skip the whole chunk as an unknown record; the
+    tick count in each /tick marker shows the gap, and the reader stops there."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "run.mcap"
+    _good_run(path)
+    with path.open("rb") as f:
+        chunks = sorted(c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes)
+    data = bytearray(path.read_bytes())
+    data[chunks[2]] = 0x7F  # chunk 0 holds the manifest, chunk 2 tick 1
+    path.write_bytes(bytes(data))
+    run = RunLog.open(path)
+    assert [k for k, _, _ in run.ticks()] == [0]
+    assert run.torn is not None and "1 ticks missing before tick 2" in run.torn
