@@ -15,30 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from control.interface import Obstacles, Rendezvous, TaskKind
-from control.neighbours import edges_within
+from control.interface import Obstacles, Rendezvous
 from control.simulator import Tick
-from control.vehicles import wheel_speeds
 from recordings import schema
+from recordings.from_control import commands_payload, local_views_payload, metrics_payload, tasks_payload
 from recordings.writer import Recorder
-
-_TASK_NAMES = {int(k): k.name.lower() for k in TaskKind if k is not TaskKind.NONE}
-
-
-def _num(x: float | None) -> float | None:
-    return None if x is None or not np.isfinite(x) else float(x)
-
-
-def closest_pair(positions: np.ndarray) -> tuple[int, int] | None:
-    """Rows ``(i, j)``, ``i < j``, of the two closest robots; ``None`` for fewer than two."""
-    p = np.asarray(positions, dtype=float)
-    n = len(p)
-    if n < 2:
-        return None
-    d2 = np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=2)
-    d2[np.diag_indices(n)] = np.inf
-    i, j = np.unravel_index(int(np.argmin(d2)), d2.shape)
-    return (int(min(i, j)), int(max(i, j)))
 
 
 @dataclass(frozen=True)
@@ -90,47 +71,14 @@ def sim_messages(tick: Tick, ctx: SimContext) -> list[tuple[str, dict[str, Any]]
     }
     if dim == 3:
         poses["z"] = tick.measured[:, 2].tolist()
-    scene = _scene(tick, ctx, ids)
-    edges, _ = edges_within(tick.measured, ctx.r)
-    neighbours: list[list[int]] = [[] for _ in range(n)]
-    for i, j in edges.tolist():
-        neighbours[i].append(ids[j])
-        neighbours[j].append(ids[i])
-    tasks, targets = [], []
-    for codes, other in zip(tick.tasks.tolist(), tick.targets.tolist(), strict=True):
-        row_tasks, row_targets = [], []
-        for code, target in zip(codes, other, strict=True):
-            if code == TaskKind.NONE:
-                continue
-            row_tasks.append(_TASK_NAMES[code])
-            row_targets.append(ids[target] if code == TaskKind.LATTICE and target >= 0 else int(target))
-        tasks.append(row_tasks)
-        targets.append(row_targets)
-    if tick.tasks.shape[1] == 0:
-        tasks, targets = [[] for _ in range(n)], [[] for _ in range(n)]
-    command = np.asarray(tick.command, dtype=float)
-    if ctx.vehicle == "unicycle":
-        left, right = wheel_speeds(command[:, 0], command[:, 1], ctx.wheel_base)
-        wheels: list[list[float]] | None = np.stack([left, right], axis=1).tolist()
-        kind = "v_omega"
-    else:
-        wheels, kind = None, "velocity"
-    m = tick.metrics
-    pair = closest_pair(tick.positions)
     return [
         (schema.POSES, poses),
-        (schema.SCENE, scene),
-        (schema.LOCAL_VIEWS, {"r": float(ctx.r), "ids": ids, "neighbours": neighbours}),
-        (schema.TASKS, {"ids": ids, "tasks": tasks, "targets": targets}),
-        (schema.COMMANDS, {"ids": ids, "velocity": np.asarray(tick.velocity, dtype=float).tolist(),
-                           "kind": kind, "command": command.tolist(), "wheels": wheels, "sent": False}),
-        (schema.METRICS, {
-            "energy": float(m.deviation_energy), "energy_normalized": float(m.deviation_energy_normalized),
-            "delta": float(m.delta), "edges": int(m.edges), "components": int(m.components),
-            "min_distance": _num(m.min_distance),
-            "closest_pair": None if pair is None else [ids[pair[0]], ids[pair[1]]],
-            "centroid_to_rendezvous": _num(m.centroid_to_rendezvous),
-        }),
+        (schema.SCENE, _scene(tick, ctx, ids)),
+        (schema.LOCAL_VIEWS, local_views_payload(ids, tick.measured, ctx.r)),
+        (schema.TASKS, tasks_payload(ids, tick.tasks, tick.targets)),
+        (schema.COMMANDS, commands_payload(ids, tick.velocity, tick.command, vehicle=ctx.vehicle,
+                                           wheel_base=ctx.wheel_base, sent=False)),
+        (schema.METRICS, metrics_payload(ids, tick.positions, tick.metrics)),
     ]
 
 

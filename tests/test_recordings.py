@@ -204,3 +204,20 @@ def test_track_records_poses_detections_and_frames(tmp_path: Path) -> None:
         assert poses["x"] == [r["x"] for r in line["robots"]] and t == line["t"]
         assert (schema.image_topic("cam0") in msgs) == (k % 2 == 0)
         assert msgs[schema.detections_topic("cam1")][0]["delivering"] is True
+
+
+def test_control_payloads_name_robots_by_id() -> None:
+    from control.interface import TaskKind
+    from recordings.from_control import commands_payload, event_payload, links_payload, tasks_payload
+
+    ids = [4, 7]
+    codes = np.array([[TaskKind.LATTICE, TaskKind.RENDEZVOUS], [TaskKind.OBSTACLE, TaskKind.NONE]], dtype=np.int8)
+    targets = np.array([[1, -1], [0, -1]], dtype=np.int32)
+    assert tasks_payload(ids, codes, targets) == {"ids": ids, "tasks": [["lattice", "rendezvous"], ["obstacle"]],
+                                                   "targets": [[7, -1], [0]]}
+    cmd = commands_payload(ids, np.zeros((2, 2)), np.array([[0.1, 1.0], [0.0, 0.0]]), vehicle="unicycle",
+                           wheel_base=0.05, sent=True)
+    assert cmd["wheels"] == [[0.1 - 0.025, 0.1 + 0.025], [0.0, 0.0]] and cmd["kind"] == "v_omega" and cmd["sent"]
+    assert links_payload(ids, [True, False], [0.004, math.nan], ["ok", "lost"])["latency"] == [0.004, None]
+    with pytest.raises(ValueError, match="level"):
+        event_payload("fatal", "fault", "x")

@@ -39,10 +39,13 @@ def test_samples_recontrol_bit_for_bit(name: str) -> None:
     assert report.identical and report.max_abs_difference == 0.0 and report.torn is None
 
 
-@pytest.mark.parametrize("scenario,noise,vehicle", [("paper-7", True, "unicycle"), ("paper-7", False, "integrator"),
-                                                    ("paper-30", True, "unicycle")])
-def test_a_simulated_run_recontrols_bit_for_bit(tmp_path: Path, scenario: str, noise: bool, vehicle: str) -> None:
-    sc = scen.with_overrides(scen.load(scenario), steps=40, noise=noise, vehicle=vehicle, delay_ticks=1)
+@pytest.mark.parametrize("scenario,noise,vehicle,controller", [
+    ("paper-7", True, "unicycle", "nsb"), ("paper-7", False, "integrator", "nsb"),
+    ("paper-30", True, "unicycle", "nsb"), ("paper-7", True, "unicycle", "olfati")])
+def test_a_simulated_run_recontrols_bit_for_bit(tmp_path: Path, scenario: str, noise: bool, vehicle: str,
+                                                controller: str) -> None:
+    sc = scen.with_overrides(scen.load(scenario), steps=40, noise=noise, vehicle=vehicle, delay_ticks=1,
+                             controller=controller)
     record_simulation(sc, tmp_path / "run.mcap")
     run = RunLog.open(tmp_path / "run.mcap")
     report = _recontrol(run)
