@@ -221,3 +221,25 @@ def test_control_payloads_name_robots_by_id() -> None:
     assert links_payload(ids, [True, False], [0.004, math.nan], ["ok", "lost"])["latency"] == [0.004, None]
     with pytest.raises(ValueError, match="level"):
         event_payload("fatal", "fault", "x")
+
+
+@pytest.mark.parametrize("options", [{"flush_every": 4}, {"fsync": True}, {"compression": "none"},
+                                     {"compression": "lz4"}])
+def test_writer_options_read_back(tmp_path: Path, options: dict) -> None:
+    path = tmp_path / "run.mcap"
+    with Recorder(path, manifest=_manifest(), **options) as rec:
+        for k in range(6):
+            rec.log(schema.EVENTS, {**EVENT, "text": f"tick {k}"}, tick=k, t=0.1 * k)
+            rec.end_tick(k, 0.1 * k)
+    run = RunLog.open(path)
+    assert [p["text"] for _, _, _, p in run.messages()] == [f"tick {k}" for k in range(6)] and run.torn is None
+
+
+def test_a_tick_left_open_is_reported(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with Recorder(path, manifest=_manifest()) as rec:
+        rec.end_tick(0, 0.0)
+        rec.log(schema.EVENTS, EVENT, tick=1, t=0.1)
+    run = RunLog.open(path)
+    assert [k for k, _, _ in run.ticks()] == [0]
+    assert run.torn is not None and "not ended" in run.torn
