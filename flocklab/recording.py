@@ -244,8 +244,9 @@ def markers_document(path: Path | None, n_default: int) -> dict[str, Any]:
 
 
 class TrackRecording:
-    """The run log of a ``flocklab track`` run: poses, detections and events each tick, frames every
-    ``frames_every`` ticks (through :class:`FrameTap` s on the sources)."""
+    """The run log of a ``flocklab track`` run: poses, detections and events each tick, the true
+    scene when the frames are rendered, frames every ``frames_every`` ticks (the sources are
+    wrapped in :class:`FrameTap` s)."""
 
     def __init__(self, path: Path, manifest: dict[str, Any], *, overwrite: bool = False,
                  frames_every: int | None = None) -> None:
@@ -255,16 +256,16 @@ class TrackRecording:
         self.taps: list[FrameTap] = []
 
     def tap(self, sources: Sequence[Any]) -> list[Any]:
-        """The sources to hand the tracker (tapped when frames are recorded)."""
-        if self.frames_every is None:
-            return list(sources)
+        """The sources to hand the tracker, tapped: the recorder sees their frames (and truth)."""
         self.taps = [FrameTap(s) for s in sources]
         return list(self.taps)
 
     def record(self, tick: int, poses: PoseSet, cameras: Sequence[CameraTick]) -> None:
-        """Log tick ``tick`` and end it."""
-        frames = [t.last for t in self.taps] if self.frames_every and tick % self.frames_every == 0 else []
-        record_track_tick(self.rec, tick, poses, cameras, self.events, frames=frames)
+        """Log tick ``tick`` and end it (with the true scene when the frames carry their truth)."""
+        last = [t.last for t in self.taps]
+        frames = last if self.frames_every and tick % self.frames_every == 0 else []
+        truth = next((f.truth for f in last if f is not None and f.truth is not None), None)
+        record_track_tick(self.rec, tick, poses, cameras, self.events, frames=frames, truth=truth)
 
     def close(self) -> None:
         """Close the run log."""

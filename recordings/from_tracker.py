@@ -18,6 +18,7 @@ from recordings.writer import Recorder
 from vision.frames import Frame
 from vision.poses import PoseSet
 from vision.tracker import CameraTick
+from vision.world import FrameTruth
 
 
 def poses_payload(poses: PoseSet) -> dict[str, Any]:
@@ -53,6 +54,13 @@ def detections_payload(cam: CameraTick) -> dict[str, Any]:
                           "body_u": markers.body_uv[:, 0].tolist(), "body_v": markers.body_uv[:, 1].tolist(),
                           "head_u": markers.head_uv[:, 0].tolist(), "head_v": markers.head_uv[:, 1].tolist()}
     return out
+
+
+def scene_payload(truth: FrameTruth) -> dict[str, Any]:
+    """``/scene`` from a rendered frame's truth: the robots' true state (synthetic and dataset sources)."""
+    return {"truth": True, "ids": truth.ids.astype(int).tolist(), "x": truth.xy[:, 0].tolist(),
+            "y": truth.xy[:, 1].tolist(), "theta": truth.theta.tolist(), "obstacles": [],
+            "rendezvous": None, "bounds": None}
 
 
 def frame_payload(frame: Frame, quality: int) -> dict[str, Any]:
@@ -96,14 +104,18 @@ def record_track_tick(
     events: TrackEvents,
     *,
     frames: Sequence[Frame | None] = (),
+    truth: FrameTruth | None = None,
     jpeg_quality: int = 90,
 ) -> None:
-    """Log a tracker tick (poses, detections, events, and ``frames`` if given) and end it.
+    """Log a tracker tick (poses, detections, events, ``frames`` and the ``truth`` of rendered frames
+    if given) and end it.
 
     The tick's time is the poses' time (s, run clock; clamped at 0 for MCAP's unsigned times).
     """
     t = max(0.0, float(poses.t))
     rec.log(schema.POSES, poses_payload(poses), tick=tick, t=t)
+    if truth is not None:
+        rec.log(schema.SCENE, scene_payload(truth), tick=tick, t=t)
     for cam in cameras:
         rec.log(schema.detections_topic(cam.camera), detections_payload(cam), tick=tick, t=t)
     for frame in frames:

@@ -204,6 +204,9 @@ def test_track_records_poses_detections_and_frames(tmp_path: Path) -> None:
         assert poses["x"] == [r["x"] for r in line["robots"]] and t == line["t"]
         assert (schema.image_topic("cam0") in msgs) == (k % 2 == 0)
         assert msgs[schema.detections_topic("cam1")][0]["delivering"] is True
+        scene = msgs[schema.SCENE][0]
+        assert scene["truth"] and scene["ids"] == [1, 2, 3]
+        assert np.hypot(np.subtract(poses["x"], scene["x"]), np.subtract(poses["y"], scene["y"])).max() < 0.005
 
 
 def test_control_payloads_name_robots_by_id() -> None:

@@ -232,10 +232,10 @@ def run(args: argparse.Namespace) -> int:
                 raise CliError(f"--save: {exc}") from None
             if target.url is not None:
                 print(f"flocklab track: streaming to {target.describe()}", file=sys.stderr)
-        if args.record is not None:
-            recorder, sources = _recorder(args, cams, markers, sources)
         # Live cameras deliver at their own rate: take one tick per vision period.
         live = any(isinstance(s, OpenCVDeviceSource) for s in sources)
+        if args.record is not None:  # after the test above: the recorder wraps the sources
+            recorder, sources = _recorder(args, cams, markers, sources)
         stream = tracker.track(sources, pace=live)
         if limit is not None:
             stream = itertools.islice(stream, limit)
