@@ -34,6 +34,7 @@ from recordings import Recorder  # noqa: E402
 from recordings.from_sim import record_sim_tick  # noqa: E402
 from recordings.images import compressed_image, encode_jpeg  # noqa: E402
 from recordings.schema import image_topic  # noqa: E402
+from vision.world import WorldState  # noqa: E402
 
 SETTINGS = [("every tick, zstd", 1, "zstd"), ("every 10 ticks, zstd", 10, "zstd"), ("every tick, none", 1, "none")]
 
@@ -65,8 +66,6 @@ def _frames(sc: scen.Scenario, folder: Path, quality: int) -> tuple[float, int]:
     rendered = []
     for tick in ticks:
         world_msgs = []
-        from vision.world import WorldState
-
         world = WorldState(tick.t, frames.ids, tick.positions, tick.headings)
         for cam in frames.cameras:
             world_msgs.append((cam.name, frames.renderer.render(cam, world, frames.degrade, rng=frames.rng).image))
