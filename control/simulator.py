@@ -98,6 +98,12 @@ class Tick:
         The controller's active tasks and their other parties (see ``ControlOutput``).
     metrics:
         Flocking metrics of the true positions.
+    measured_headings:
+        ``(N,)`` headings the vehicle's heading controller saw, radians (what a recorder needs, with
+        ``measured``, to replay the commands).
+    wheels:
+        ``(N, 2)`` wheel speeds of a wheeled vehicle in its plant's units (Khepera speed units),
+        what the lab would send this tick; ``None`` for integrators.
     """
 
     step: int
@@ -110,6 +116,8 @@ class Tick:
     tasks: np.ndarray
     targets: np.ndarray
     metrics: metrics.FlockMetrics
+    measured_headings: np.ndarray | None = None
+    wheels: np.ndarray | None = None
 
 
 def run(
@@ -160,7 +168,7 @@ def run(
         vel_measured = np.zeros_like(p) if previous is None else (measured - previous) / mission.dt
         previous = measured
         out = controller.step(measured, vel_measured, t, mission.rendezvous, obstacles)
-        command, residual = vehicle.command(out.velocity, measured_h, residual)
+        command, residual, wheels = vehicle.command(out.velocity, measured_h, residual)
         point = None if mission.rendezvous is None else mission.rendezvous.at(t)[0]
         yield Tick(
             step=k,
@@ -173,6 +181,8 @@ def run(
             tasks=out.tasks,
             targets=out.targets,
             metrics=metrics.measure(p, mission.d, mission.r, point),
+            measured_headings=measured_h,
+            wheels=wheels,
         )
         p, h = vehicle.integrate(p, h, command, mission.dt)
         clock.advance()
@@ -227,6 +237,7 @@ def simulate(
     rng: np.random.Generator | int | None = None,
     threshold: float = 0.01,
     progress: Callable[[int, int], None] | None = None,
+    on_tick: Callable[[Tick], None] | None = None,
 ) -> RunSummary:
     """Run :func:`run` to the end and summarise it.
 
@@ -239,6 +250,8 @@ def simulate(
         Level of the normalised deviation energy ``E / d^2`` for the convergence time.
     progress:
         Called with ``(done, total)`` ticks after each tick.
+    on_tick:
+        Called with every :class:`Tick` as it is produced (a recorder).
     """
     if steps < 1:
         raise ConfigError(f"steps must be >= 1, got {steps}")
@@ -251,6 +264,8 @@ def simulate(
     collisions = 0
     worst_components = 0
     for tick in run(controller, vehicle, positions, headings, mission, steps, rng=rng):
+        if on_tick is not None:
+            on_tick(tick)
         m = tick.metrics
         tracker.update(tick.t, m.deviation_energy_normalized)
         connected.update(tick.t, m.components)

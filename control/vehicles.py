@@ -111,12 +111,13 @@ class SingleIntegrator:
 
     def command(
         self, u: np.ndarray, headings: np.ndarray, residual: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, None]:
         """Saturated world velocity (N, dim), m/s; ``headings`` and ``residual`` are unused.
 
-        Returns the command and an empty ``(N, 0)`` residual (an integrator is not quantised).
+        Returns the command, an empty ``(N, 0)`` residual (an integrator is not quantised) and
+        ``None`` for the wheel speeds (it has no wheels).
         """
-        return saturate_norm(u, self.max_speed), np.empty((len(u), 0))
+        return saturate_norm(u, self.max_speed), np.empty((len(u), 0)), None
 
     def integrate(
         self, positions: np.ndarray, headings: np.ndarray, command: np.ndarray, dt: float
@@ -199,7 +200,7 @@ class Unicycle:
 
     def command(
         self, u: np.ndarray, headings: np.ndarray, residual: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Heading control, saturation and quantisation of one tick.
 
         Parameters
@@ -218,9 +219,12 @@ class Unicycle:
             ``(N, 2)`` of (v, omega) in m/s and rad/s, on the plant's wheel grid and limits.
         residual:
             ``(N, 2)`` the error to carry into the next tick.
+        wheels:
+            ``(N, 2)`` the left and right wheel speeds that deliver ``command``, in the plant's
+            units (Khepera speed units for the Khepera model): what the lab sends.
         """
-        _, command, carry = self.drive(*self.heading_control(u, headings), residual)
-        return command, carry
+        wheels, command, carry = self.drive(*self.heading_control(u, headings), residual)
+        return command, carry, wheels
 
     def integrate(
         self, positions: np.ndarray, headings: np.ndarray, command: np.ndarray, dt: float

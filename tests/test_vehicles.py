@@ -76,8 +76,8 @@ def test_quantisation_error_is_bounded_and_idempotent(v: float, omega: float) ->
 @given(u=st.lists(physical(-3.0, 3.0), min_size=3, max_size=3))
 def test_integrator_saturates_the_norm_and_keeps_direction(u: list[float]) -> None:
     vel = np.array([u])
-    out, residual = SingleIntegrator(3, MAX_SPEED).command(vel, np.zeros(1))
-    assert residual.shape == (1, 0)
+    out, residual, wheels = SingleIntegrator(3, MAX_SPEED).command(vel, np.zeros(1))
+    assert residual.shape == (1, 0) and wheels is None
     norm = np.linalg.norm(out)
     assert norm <= MAX_SPEED + 1e-12
     if np.linalg.norm(vel) > 1e-9:
@@ -111,7 +111,7 @@ def test_turn_in_place_turns_first_then_drives() -> None:
     assert v[0] == pytest.approx(0.0, abs=1e-12)  # u across the heading: no forward speed
     assert w[0] == pytest.approx(math.pi / 2)  # turns toward it
     assert w[3] == pytest.approx(math.pi)  # a half turn...
-    cmd, _ = car.command(u, np.zeros(4))
+    cmd, _, _ = car.command(u, np.zeros(4))
     assert cmd[3, 1] == pytest.approx(MODEL.omega_max, abs=0.5 * MODEL.omega_unit_radps)  # ...saturated
     np.testing.assert_allclose([v[1], w[1]], [0.2, 0.0])  # aligned: drives, no turn
     np.testing.assert_allclose([v[2], w[2]], [0.0, 0.0])  # no desired velocity: stands still
@@ -131,7 +131,7 @@ def test_unicycle_commands_are_on_the_grid_and_within_limits_with_feedback(u: li
     car = Unicycle(MODEL)
     residual = None
     for _ in range(5):
-        cmd, residual = car.command(np.array([u]), np.array([theta]), residual)
+        cmd, residual, _ = car.command(np.array([u]), np.array([theta]), residual)
         assert abs(cmd[0, 0]) <= MODEL.v_max + 1e-12 and abs(cmd[0, 1]) <= MODEL.omega_max + 1e-12
         half = 0.5 * MODEL.wheel_base_m * cmd[:, 1]
         for wheel in (cmd[:, 0] - half, cmd[:, 0] + half):
@@ -148,7 +148,7 @@ def test_error_feedback_delivers_speeds_below_one_wheel_step_on_average() -> Non
     residual = None
     speeds = []
     for _ in range(400):
-        cmd, residual = car.command(u, np.zeros(1), residual)
+        cmd, residual, _ = car.command(u, np.zeros(1), residual)
         speeds.append(cmd[0, 0])
     assert np.mean(speeds) == pytest.approx(0.002, abs=2e-5)
     assert set(np.round(np.array(speeds) / STEP, 9)) <= {0.0, 1.0}

@@ -13,8 +13,10 @@ Sources (``--source``):
 
 Output: one block of lines per tick on standard output (robot, x and y in metres, heading in
 degrees, age, quality), or one JSON object per tick with ``--json-lines`` (the fields of
-:meth:`vision.poses.PoseSet.to_dict`, SI units). ``--rerun out.rrd`` also saves the poses, the
-headings and each camera's detections to a rerun recording.
+:meth:`vision.poses.PoseSet.to_dict`, SI units). ``--save out.rrd``, ``--spawn`` or ``--serve`` also
+send the poses, the headings and each camera's detections to rerun
+(:class:`recordings.rerun_live.LiveRerunLog`: a viewer that goes away is reported once and the
+tracking goes on).
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-import numpy as np
 
 from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
@@ -35,6 +36,9 @@ from calibration.files import load_camera
 from flocklab.cli import CliError
 from flocklab.progress import Progress
 from flocklab.scenes import random_walk
+from flocklab.viewer_options import add_viewer_options, viewer_target
+from recordings.errors import RecordingError
+from recordings.rerun_live import LiveRerunLog
 from robots.model import KheperaModel
 from vision.dataset import load_dataset
 from vision.degrade import Degradations
@@ -47,6 +51,8 @@ from vision.rig import synthetic_rig
 from vision.sources import FrameSource, ImageFolderSource, OpenCVDeviceSource, ReplaySource, VideoFileSource
 from vision.synthetic_sources import synthetic_sources
 from vision.tracker import Tracker
+from flocklab.recording import TrackRecording, markers_document, track_manifest
+from recordings.errors import RecordingError, RunExistsError
 
 DEGRADATIONS = {"none": Degradations.none, "realistic": Degradations.realistic}
 
@@ -70,8 +76,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         "folder per camera, or one dataset folder from 'flocklab render'")
     parser.add_argument("--json-lines", action="store_true",
                         help="print one JSON object per tick (SI units) instead of text")
-    parser.add_argument("--rerun", type=Path, metavar="OUT.rrd",
-                        help="also save poses and detections to this rerun recording")
     parser.add_argument("--ticks", type=int, metavar="N",
                         help="stop after N ticks (default: 100 with --source synthetic, else until "
                         "the sources end)")
@@ -85,6 +89,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument("--period", type=float, default=0.1,
                         help="time between frames of image folders without timestamps.csv, and "
                         "of the synthetic run, seconds (default: 0.1)")
+    add_viewer_options(parser)
+    parser.add_argument("--record", type=Path, metavar="RUN.mcap",
+                        help="record poses, detections and events of every tick to this run log "
+                        "(see docs/recordings.md)")
+    parser.add_argument("--record-frames-every", type=int, metavar="N",
+                        help="with --record: also record every camera's frame (JPEG) every N ticks")
+    parser.add_argument("--overwrite", action="store_true", help="with --record: replace an existing run file")
     parser.set_defaults(handler=run)
 
 
@@ -189,60 +200,37 @@ def _text(poses: PoseSet, names: Sequence[str]) -> str:
     return "\n".join([head, *rows])
 
 
-class _RerunLog:
-    """Poses, headings and detections of every tick in a rerun recording saved to a file."""
-
-    def __init__(self, path: Path, heading_m: float) -> None:
-        import rerun as rr
-
-        self.rr = rr
-        self.heading_m = heading_m
-        self.rec = rr.RecordingStream("flocklab_track")
-        self.rec.save(path)
-
-    def log(self, tick: int, poses: PoseSet, tracker: Tracker) -> None:
-        rr, rec = self.rr, self.rec
-        rec.set_time("tick", sequence=tick)
-        rec.set_time("time", duration=poses.t)
-        labels = [str(int(i)) for i in poses.ids]
-        rec.log("world/robots", rr.Points2D(poses.xy, labels=labels, class_ids=poses.ids, radii=KheperaModel().diameter_m / 2))
-        vec = self.heading_m * np.column_stack([np.cos(poses.theta), np.sin(poses.theta)])
-        rec.log("world/headings", rr.Arrows2D(vectors=vec, origins=poses.xy, class_ids=poses.ids))
-        dis = poses.health.disagreement_m
-        if not math.isnan(dis):
-            rec.log("health/disagreement_m", rr.Scalars(dis))
-        for cam in tracker.last:
-            if cam.blobs is None or cam.markers is None:
-                continue
-            rec.log(f"{cam.camera}/blobs", rr.Points2D(cam.blobs.uv, class_ids=cam.blobs.colour, radii=2.0))
-            rec.log(
-                f"{cam.camera}/markers",
-                rr.Arrows2D(vectors=cam.markers.head_uv - cam.markers.body_uv, origins=cam.markers.body_uv,
-                            labels=[str(int(i)) for i in cam.markers.ids]),
-            )
-
-    def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
-
-
 def run(args: argparse.Namespace) -> int:
     """Track until the sources end or ``--ticks`` ticks; returns the exit code."""
     if args.ticks is not None and args.ticks < 1:
         raise CliError(f"--ticks: must be at least 1, got {args.ticks}")
     if not (math.isfinite(args.period) and args.period > 0):
         raise CliError(f"--period: must be a positive time in seconds, got {args.period}")
+    target = viewer_target(args)
+    every = args.record_frames_every
+    if every is not None and (args.record is None or every < 1):
+        raise CliError(f"--record-frames-every {every}: needs --record and N >= 1")
     cams, markers, sources, limit = _open(args)
     log = None
+    recorder = None
     try:
         try:
             tracker = Tracker(cams, markers)
         except VisionError as exc:
             raise CliError(f"--markers/--calib: {exc}") from None
-        if args.rerun is not None:
-            log = _RerunLog(args.rerun, markers.heading_offset_m)
+        if target is not None:
+            try:
+                log = LiveRerunLog(target, cameras=tracker.names, robot_ids=markers.ids,
+                                   heading_m=markers.heading_offset_m,
+                                   robot_radius_m=KheperaModel().diameter_m / 2)
+            except RecordingError as exc:
+                raise CliError(f"--save: {exc}") from None
+            if target.url is not None:
+                print(f"flocklab track: streaming to {target.describe()}", file=sys.stderr)
         # Live cameras deliver at their own rate: take one tick per vision period.
         live = any(isinstance(s, OpenCVDeviceSource) for s in sources)
+        if args.record is not None:  # after the test above: the recorder wraps the sources
+            recorder, sources = _recorder(args, cams, markers, sources)
         stream = tracker.track(sources, pace=live)
         if limit is not None:
             stream = itertools.islice(stream, limit)
@@ -253,7 +241,10 @@ def run(args: argparse.Namespace) -> int:
                 else:
                     print(_text(poses, tracker.names), flush=True)
                 if log is not None:
-                    log.log(tick, poses, tracker)
+                    log.log_poses(tick, poses)
+                    log.log_cameras(tick, poses.t, tracker.last)
+                if recorder is not None:
+                    recorder.record(tick, poses, tracker.last)
                 bar.update()
     except SourceError as exc:
         raise CliError(f"--source: {exc}", 1) from None
@@ -266,4 +257,28 @@ def run(args: argparse.Namespace) -> int:
             s.close()
         if log is not None:
             log.close()
+        if recorder is not None:
+            recorder.close()
     return 0
+
+
+def _recorder(args: argparse.Namespace, cams: list[CameraModel], markers: MarkerConfig,
+              sources: list[FrameSource]) -> tuple[TrackRecording, list[FrameSource]]:
+    """The run recorder of ``--record`` and the sources, tapped when frames are recorded."""
+    synthetic = args.source == ["synthetic"]
+    config = {"source": list(args.source), "ticks": args.ticks, "period": args.period}
+    if synthetic:
+        config.update(robots=args.robots, degrade=args.degrade, speed=args.speed)
+    try:
+        document = markers_document(args.markers, args.robots) if args.markers or synthetic else None
+        rec = TrackRecording(
+            args.record, track_manifest(config=config, cameras=cams, markers=document,
+                                        robots=markers.ids.astype(int).tolist(),
+                                        seeds={"synthetic": args.seed} if synthetic else {},
+                                        calibration_files=args.calib),
+            overwrite=args.overwrite, frames_every=args.record_frames_every)
+    except RunExistsError as exc:
+        raise CliError(f"--record: {exc} (--overwrite replaces it)") from None
+    except RecordingError as exc:
+        raise CliError(f"--record: {exc}", 1) from None
+    return rec, rec.tap(sources)
