@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
 import pytest
 
 from flocklab.cli import build_parser, main
+from conftest import Spawn
 
 
 def test_help_lists_every_command(capsys: pytest.CaptureFixture[str]) -> None:
@@ -29,21 +31,24 @@ def test_unknown_command_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_module_entry_point_runs() -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "flocklab", "--version"], capture_output=True, text=True, check=False
+        [sys.executable, "-m", "flocklab", "--version"], capture_output=True, text=True, check=False,
+        timeout=60,
     )
     assert done.returncode == 0
     assert done.stdout.startswith("flocklab ")
 
 
-def test_a_closed_output_pipe_is_not_a_traceback() -> None:
+def test_a_closed_output_pipe_is_not_a_traceback(spawn: Spawn) -> None:
     # `flocklab sim ... --json | head -c 1`: the reader is gone before the JSON is written
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "flocklab", "sim", "paper-7", "--steps", "20", "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-    )
-    assert proc.stdout is not None and proc.stderr is not None
-    proc.stdout.close()
-    err = proc.stderr.read().decode()
-    proc.stderr.close()
-    assert proc.wait(timeout=120) == 141
+    reader, writer = os.pipe()
+    try:
+        proc = spawn(
+            [sys.executable, "-m", "flocklab", "sim", "paper-7", "--steps", "20", "--json"],
+            stdout=writer,
+        )
+    finally:
+        os.close(writer)
+        os.close(reader)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 141
     assert "Traceback" not in err

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
@@ -15,10 +15,11 @@ from robots.fleet import Fleet, FleetConfig, RobotHealth, Ticker, TickDelivery
 from robots.khepera import KheperaConfig
 from robots.units import unicycle_to_wheels
 
-ROBOT = KheperaConfig(reply_timeout=0.1, retries=1, reconnect_initial=0.02, reconnect_max=0.1)
-# A generous period: under a loaded test machine the healthy robots still answer well within it.
+# A reply timeout far beyond a healthy robot's round trip on a loaded machine (tens of ms at
+# worst), so that a healthy robot never times out, and a generous period for the same reason.
+ROBOT = KheperaConfig(reply_timeout=0.5, retries=1, reconnect_initial=0.02, reconnect_max=0.1)
 CONFIG = FleetConfig(
-    robot=ROBOT, period=0.1, watchdog_timeout=5.0, lost_after=0.5, stop_timeout=1.0
+    robot=ROBOT, period=0.1, watchdog_timeout=5.0, lost_after=1.0, stop_timeout=2.0
 )
 
 
@@ -42,8 +43,19 @@ def wait_all(
         assert got is not None, f"robot {k} never received D,{args[0]},{args[1]}"
 
 
-def run_ticks(fleet: Fleet, ticks: int, v: np.ndarray, omega: np.ndarray) -> list[TickDelivery]:
-    for _ in Ticker(fleet.config.period, ticks):
+def run_ticks(
+    fleet: Fleet,
+    ticks: int,
+    v: np.ndarray,
+    omega: np.ndarray,
+    *,
+    until: Callable[[tuple[RobotHealth, ...]], bool] | None = None,
+    max_ticks: int = 300,
+) -> list[TickDelivery]:
+    """Send ``ticks`` ticks, then more (up to ``max_ticks``) until ``until(fleet.health())``."""
+    for tick, _ in Ticker(fleet.config.period, max_ticks):
+        if tick >= ticks and (until is None or until(fleet.health())):
+            break
         fleet.send(v, omega)
     fleet.halt()
     return fleet.deliveries()
@@ -86,7 +98,7 @@ def test_ticks_delivered_to_a_healthy_fleet(emulators: EmulatorFleet) -> None:
 
 def test_a_slow_robot_delays_nobody(emulators: EmulatorFleet) -> None:
     slow = 2
-    emulators[slow].faults.latency_s = 0.4  # far beyond the period and the reply timeout
+    emulators[slow].faults.latency_s = 1.5  # far beyond the period and the reply timeout
     n = len(emulators)
     with Fleet(emulators.paths, CONFIG) as fleet:
         deliveries = run_ticks(fleet, 12, np.full(n, 0.05), np.zeros(n))
@@ -121,10 +133,17 @@ def test_a_fault_on_one_robot_leaves_the_others_alone(
         setattr(emulators[faulty].faults, name, value)
     n = len(emulators)
     config = FleetConfig(
-        robot=KheperaConfig(reply_timeout=0.1, retries=3), period=0.1, stop_timeout=1.0
+        robot=KheperaConfig(reply_timeout=0.5, retries=3), period=0.1, stop_timeout=2.0
     )
+
+    def faulty_done(health: tuple[RobotHealth, ...]) -> bool:
+        # a fault costs the faulty robot whole reply timeouts: give it ticks until it shows
+        if fault == "mute":
+            return "no reply" in health[faulty].last_error
+        return health[faulty].commands_confirmed >= 5
+
     with Fleet(emulators.paths, config) as fleet:
-        deliveries = run_ticks(fleet, 10, np.full(n, 0.05), np.zeros(n))
+        deliveries = run_ticks(fleet, 10, np.full(n, 0.05), np.zeros(n), until=faulty_done)
         health = fleet.health()
     delivered = np.array([d.delivered for d in deliveries])
     others = np.delete(np.arange(n), faulty)

@@ -31,7 +31,9 @@ from robots.safety import StopOnExit
 from robots.transport import SerialSettings, Transport
 from robots.units import KheperaUnits, unicycle_to_wheels
 
-FAST = KheperaConfig(reply_timeout=0.3, reconnect_initial=0.02, reconnect_max=0.1)
+# Fast reconnects; a reply timeout far beyond a round trip on a loaded machine (tens of ms at worst),
+# so that only an injected fault makes an attempt time out.
+FAST = KheperaConfig(reply_timeout=1.0, reconnect_initial=0.02, reconnect_max=0.1)
 
 
 @pytest.fixture
@@ -235,7 +237,7 @@ def test_latency_and_jitter_within_the_timeout(robot: Khepera, emulator: Khepera
 
 
 def test_latency_beyond_the_timeout_is_reported(emulator: KheperaEmulator) -> None:
-    emulator.faults.latency_s = 0.4
+    emulator.faults.latency_s = 1.0  # the late 'e' must come after the next command was sent
     with Khepera(emulator.path, KheperaConfig(reply_timeout=0.05, retries=0)) as k:
         with pytest.raises(RobotTimeout, match=rf"{emulator.path}: no reply to 'E'.*1 attempt"):
             k.read_speeds()
@@ -249,7 +251,7 @@ def test_latency_beyond_the_timeout_is_reported(emulator: KheperaEmulator) -> No
 
 def test_dropped_replies_are_retried(emulator: KheperaEmulator) -> None:
     emulator.faults.drop_reply = 0.3
-    with Khepera(emulator.path, KheperaConfig(reply_timeout=0.05, retries=4)) as robot:
+    with Khepera(emulator.path, KheperaConfig(reply_timeout=0.3, retries=4)) as robot:
         for k in range(20):
             robot.set_wheel_speeds(k, -k)
         stats = robot.stats()
@@ -260,7 +262,7 @@ def test_dropped_replies_are_retried(emulator: KheperaEmulator) -> None:
 
 def test_dropped_commands_are_retried(emulator: KheperaEmulator) -> None:
     emulator.faults.drop_command = 0.3
-    with Khepera(emulator.path, KheperaConfig(reply_timeout=0.05, retries=4)) as robot:
+    with Khepera(emulator.path, KheperaConfig(reply_timeout=0.3, retries=4)) as robot:
         for _ in range(15):
             robot.read_encoders()
         assert robot.stats().failures == 0 and robot.stats().retries > 0
@@ -285,11 +287,17 @@ def test_garbage_before_replies_is_resynchronised(
 
 
 def test_spontaneous_garbage_between_commands(robot: Khepera, emulator: KheperaEmulator) -> None:
-    emulator.faults.garbage_rate_hz = 200.0
+    # Bursts of unterminated noise (200 Hz) arrive while the host is idle between commands; the
+    # next command must not take them for (part of) its reply. Noise that runs into a reply is
+    # test_garbage_before_replies_is_resynchronised: per reply, so independent of machine load.
     emulator.faults.garbage_terminated = False
     for k in range(30):
+        emulator.faults.garbage_rate_hz = 200.0
+        time.sleep(0.02)
+        emulator.faults.garbage_rate_hz = 0.0
         robot.set_wheel_speeds(k % 10, 0)
     assert robot.stats().failures == 0
+    assert last_args(emulator, "D") == (9, 0)
 
 
 def test_reset_mid_run_banner_and_recovery(robot: Khepera, emulator: KheperaEmulator) -> None:
@@ -344,10 +352,10 @@ def test_port_vanishes_and_comes_back(robot: Khepera, emulator: KheperaEmulator)
         robot.set_wheel_speeds(6, 6)
     emulator.restore_link()
     reply = None
-    for _ in range(400):  # back-off is 20..100 ms: within a second or so it reconnects
+    deadline = time.monotonic() + 30.0  # back-off is 20..100 ms: within a second or so it reconnects
+    while reply is None and time.monotonic() < deadline:
         try:
             reply = robot.version()
-            break
         except PortError:
             emulator.wait_for(lambda r: False, timeout=0.01)
     assert reply == ("5.02", "5.01")

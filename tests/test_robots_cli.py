@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from flocklab.cli import main
+from conftest import Spawn
 from robots.emulator import EmulatorFleet
 from robots.emulator_config import EmulatorConfig
 from robots.khepera import Khepera
@@ -113,22 +114,14 @@ def test_drive_a_robot_that_falls_silent_still_ends_stopped_or_says_so(
     "sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 128 + signal.SIGTERM)]
 )
 def test_drive_interrupted_stops_the_robot(
-    emulators: EmulatorFleet, sig: signal.Signals, code: int
+    emulators: EmulatorFleet, spawn: Spawn, sig: signal.Signals, code: int
 ) -> None:
     emu = emulators[0]
-    proc = subprocess.Popen(
-        [str(FLOCKLAB), "robots", "drive", emu.path, "--v", "0.1", "--seconds", "60"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    try:
-        moving = emu.wait_for(lambda r: r.letter == "D" and r.args == (12, 12), 30.0)
-        assert moving is not None, "the drive never started"
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    proc = spawn([str(FLOCKLAB), "robots", "drive", emu.path, "--v", "0.1", "--seconds", "60"])
+    moving = emu.wait_for(lambda r: r.letter == "D" and r.args == (12, 12), 30.0)
+    assert moving is not None, "the drive never started"
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
     assert proc.returncode == code, err
     assert [r.args for r in emu.received if r.letter == "D"][-1] == (0, 0)
     assert emu.world.targets(emu.index) == (0.0, 0.0)
@@ -173,23 +166,15 @@ def test_bad_options_exit_2_naming_the_option(
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_emulate_prints_paths_and_runs_until_a_signal(sig: signal.Signals) -> None:
-    proc = subprocess.Popen(
-        [str(FLOCKLAB), "robots", "emulate", "--count", "3"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        paths = [proc.stdout.readline().strip() for _ in range(3)]
-        assert all(os.path.islink(p) for p in paths), paths
-        assert main(["robots", "ping", *paths]) == 0
-        assert main(["robots", "drive", paths[1], "--seconds", "0.16"]) == 0
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+def test_emulate_prints_paths_and_runs_until_a_signal(spawn: Spawn, sig: signal.Signals) -> None:
+    proc = spawn([str(FLOCKLAB), "robots", "emulate", "--count", "3"])
+    assert proc.stdout is not None
+    paths = [proc.stdout.readline().strip() for _ in range(3)]
+    assert all(os.path.islink(p) for p in paths), paths
+    assert main(["robots", "ping", *paths]) == 0
+    assert main(["robots", "drive", paths[1], "--seconds", "0.16"]) == 0
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
     assert not any(os.path.exists(p) for p in paths)  # the links were removed
 

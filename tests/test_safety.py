@@ -22,6 +22,7 @@ from robots.emulator_config import EmulatorConfig
 from robots.errors import RobotConfigError
 from robots.khepera import Khepera, KheperaConfig
 from robots.safety import StopOnExit, Watchdog, stop_robots
+from conftest import Spawn
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -41,7 +42,11 @@ with Fleet(paths, config) as fleet, StopOnExit(fleet):
             raise RuntimeError("controller bug")
 """
 
-ROBOT = KheperaConfig(reply_timeout=0.05, reconnect_initial=0.02, reconnect_max=0.1)
+# A reply timeout far beyond a round trip on a loaded machine: only injected faults time out.
+ROBOT = KheperaConfig(reply_timeout=0.5, reconnect_initial=0.02, reconnect_max=0.1)
+# For a robot that is made mute: one short attempt per stop, so that stop_until's loop ends each
+# try well within the stop's deadline and reports the robot's own error.
+MUTE = KheperaConfig(reply_timeout=0.05, stop_retries=0)
 
 
 @pytest.fixture
@@ -55,11 +60,8 @@ def last_d(emu: object) -> tuple[int | str, ...]:
     return [r.args for r in emu.received if r.letter == "D"][-1]  # type: ignore[attr-defined]
 
 
-def start_controller(mode: str, emulators: EmulatorFleet) -> subprocess.Popen[str]:
-    proc = subprocess.Popen(
-        [sys.executable, "-c", CONTROLLER, mode, *emulators.paths],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+def start_controller(spawn: Spawn, mode: str, emulators: EmulatorFleet) -> subprocess.Popen[str]:
+    proc = spawn([sys.executable, "-c", CONTROLLER, mode, *emulators.paths], cwd=REPO)
     for emu in emulators:  # wait until every robot is being driven
         if emu.wait_for(lambda r: r.letter == "D" and r.args == (20, 20), 30.0) is None:
             proc.kill()
@@ -77,9 +79,9 @@ def start_controller(mode: str, emulators: EmulatorFleet) -> subprocess.Popen[st
     ],
 )
 def test_killed_controller_stops_every_robot(
-    emulators: EmulatorFleet, sig: signal.Signals, codes: set[int]
+    emulators: EmulatorFleet, spawn: Spawn, sig: signal.Signals, codes: set[int]
 ) -> None:
-    proc = start_controller("run", emulators)
+    proc = start_controller(spawn, "run", emulators)
     marks = [e.mark() for e in emulators]
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)
@@ -90,8 +92,10 @@ def test_killed_controller_stops_every_robot(
         assert emu.world.targets(emu.index) == (0.0, 0.0)
 
 
-def test_controller_dying_of_an_exception_stops_every_robot(emulators: EmulatorFleet) -> None:
-    proc = start_controller("exception", emulators)
+def test_controller_dying_of_an_exception_stops_every_robot(
+    emulators: EmulatorFleet, spawn: Spawn
+) -> None:
+    proc = start_controller(spawn, "exception", emulators)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 1
     assert "RuntimeError: controller bug" in err
@@ -130,7 +134,8 @@ def test_stop_on_exit_after_a_normal_end_reports(emulators: EmulatorFleet) -> No
 
 
 def test_an_unreachable_robot_does_not_hold_up_the_others(emulators: EmulatorFleet) -> None:
-    robots = [Khepera(p, ROBOT) for p in emulators.paths]
+    configs = (ROBOT, MUTE, ROBOT)
+    robots = [Khepera(p, c) for p, c in zip(emulators.paths, configs, strict=True)]
     try:
         for r in robots:
             r.set_wheel_speeds(6, 6)
