@@ -35,7 +35,8 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 import numpy as np  # noqa: E402
 
 from robots import protocol  # noqa: E402
-from robots.emulator import EmulatorFleet, KheperaEmulator  # noqa: E402
+from robots.emulator import KheperaEmulator  # noqa: E402
+from robots.emulator_fleet import EmulatorFleet  # noqa: E402
 from robots.emulator_config import Faults  # noqa: E402
 from robots.fleet import Fleet, FleetConfig, Ticker  # noqa: E402
 from robots.khepera import Khepera, KheperaConfig  # noqa: E402

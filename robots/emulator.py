@@ -2,8 +2,11 @@
 
 The host (our driver, pyserial, a terminal program) opens :attr:`KheperaEmulator.path` like any
 serial device and talks the Khepera II protocol to it; the emulated robot moves in an
-:class:`~robots.world.EmulatedWorld`, which a fleet shares so that robots see one another with
-their proximity sensors.
+:class:`~robots.world.EmulatedWorld`, which a fleet (:mod:`robots.emulator_fleet`) shares so
+that robots see one another with their proximity sensors. This module serves the line: the
+pseudo-terminal and its link (:mod:`robots.pty_link`), framing, wire time, link loss and the
+serving thread. What the robot answers, faults included, is :mod:`robots.responder`;
+``docs/khepera-protocol.md`` describes the protocol and the emulator's options.
 
 Stable path and link loss
 -------------------------
@@ -27,7 +30,6 @@ Threads waiting in ``select`` cost nothing; 30 robots are 30 sleeping threads.
 
 from __future__ import annotations
 
-import errno
 import math
 import os
 import select
@@ -35,59 +37,23 @@ import shutil
 import tempfile
 import threading
 import time
-import tty
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, fields, replace
+from collections.abc import Callable
+from dataclasses import fields
 from pathlib import Path
-from types import TracebackType
 
-import numpy as np
-
-from robots import protocol
 from robots.emulator_config import EmulatorConfig, Faults
-from robots.errors import EmulatorError, ProtocolError
+from robots.errors import EmulatorError
 from robots.firmware import Firmware
+from robots.pty_link import PtyLink
+from robots.responder import Received, Responder
 from robots.world import EmulatedWorld
 
 __all__ = [
     "EmulatorConfig",
-    "EmulatorFleet",
     "Faults",
     "KheperaEmulator",
     "Received",
 ]
-
-
-@dataclass(frozen=True)
-class Received:
-    """One command line the emulator received.
-
-    Attributes
-    ----------
-    t:
-        ``time.monotonic()`` when its last byte arrived (after the emulated wire time), seconds.
-    raw:
-        The line without its terminator.
-    command:
-        The parsed command, or None if the line was not a valid command.
-    applied:
-        False when the line was lost by the ``drop_command`` fault (no effect, no reply).
-    """
-
-    t: float
-    raw: bytes
-    command: protocol.Command | None
-    applied: bool = True
-
-    @property
-    def letter(self) -> str:
-        """The command letter, or ``""`` for an invalid line."""
-        return self.command.letter if self.command else ""
-
-    @property
-    def args(self) -> tuple[int | str, ...]:
-        """The command's arguments (empty for an invalid line)."""
-        return self.command.args if self.command else ()
 
 
 class KheperaEmulator:
@@ -124,7 +90,7 @@ class KheperaEmulator:
         initial = {f.name: getattr(faults, f.name) for f in fields(Faults)} if faults else {}
         self.faults = Faults(**initial)
         self.firmware = Firmware(self.config, self.world, self.index)
-        self._rng = np.random.default_rng(self.config.seed)
+        self._responder = Responder(self.config, self.firmware)
         self._log: list[Received] = []
         self._log_changed = threading.Condition()
         self._actions: list[tuple[str, threading.Event]] = []
@@ -133,9 +99,7 @@ class KheperaEmulator:
         self._stopping = threading.Event()
         self._own_dir = False
         self._dir: Path | None = None
-        self._master: int | None = None
-        self._slave: int | None = None
-        self._device: str | None = None
+        self._pty: PtyLink | None = None
         self._restore_at: float | None = None
         self._next_garbage: float | None = None
         self._garbage_rate = 0.0
@@ -157,6 +121,7 @@ class KheperaEmulator:
         else:
             self._dir = Path(self.config.link_dir)
             self._dir.mkdir(parents=True, exist_ok=True)
+        self._pty = PtyLink(self._dir / self.config.name)
         self._stopping.clear()
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
@@ -181,6 +146,7 @@ class KheperaEmulator:
             raise EmulatorError(f"{self.config.name}: emulator thread did not stop in {timeout} s")
         self._thread = None
         self._close_pty()
+        self._pty = None
         for fd in (self._wake_r, self._wake_w):
             os.close(fd)
         self._wake_r, self._wake_w = -1, -1
@@ -191,12 +157,7 @@ class KheperaEmulator:
         self.start()
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc_info: object) -> None:
         self.stop()
 
     @property
@@ -222,12 +183,12 @@ class KheperaEmulator:
     @property
     def device(self) -> str | None:
         """The current pty slave (``/dev/pts/N``), None while the link is down."""
-        return self._device
+        return self._pty.device if self._pty is not None else None
 
     @property
     def link_up(self) -> bool:
         """True while the pseudo-terminal is open."""
-        return self._master is not None
+        return self._pty is not None and self._pty.is_open
 
     @property
     def received(self) -> list[Received]:
@@ -322,28 +283,16 @@ class KheperaEmulator:
     # -- the pseudo-terminal -------------------------------------------------------------------
 
     def _open_pty(self) -> None:
-        master, slave = os.openpty()
-        tty.setraw(slave)  # no echo, no CR/LF translation: a plain 8-bit line
-        os.set_blocking(master, False)
-        self._master, self._slave = master, slave
-        self._device = os.ttyname(slave)
-        link = Path(self.path)
-        temporary = link.with_name(f".{link.name}.new")
-        temporary.unlink(missing_ok=True)
-        os.symlink(self._device, temporary)
-        os.replace(temporary, link)
+        if self._pty is None:
+            raise EmulatorError(f"{self.config.name}: not started")
+        self._pty.open()
         self._inbox.clear()
         self._discarding = False
         self._rx_free = self._tx_free = 0.0
 
     def _close_pty(self) -> None:
-        if self._dir is not None:
-            (self._dir / self.config.name).unlink(missing_ok=True)
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                os.close(fd)
-        self._master = self._slave = None
-        self._device = None
+        if self._pty is not None:
+            self._pty.close()
 
     # -- the serving thread --------------------------------------------------------------------
 
@@ -352,7 +301,8 @@ class KheperaEmulator:
             while not self._stopping.is_set():
                 self._run_actions()
                 timeout = self._next_timer()
-                watched = [self._wake_r] + ([self._master] if self._master is not None else [])
+                master = self._pty.master if self._pty is not None else None
+                watched = [self._wake_r] + ([master] if master is not None else [])
                 ready, _, _ = select.select(watched, [], [], timeout)
                 if self._wake_r in ready:
                     try:
@@ -361,14 +311,14 @@ class KheperaEmulator:
                         pass
                 now = time.monotonic()
                 due = self._restore_at is not None and now >= self._restore_at
-                if due and self._master is None:
+                if due and not self.link_up:
                     self._restore_at = None
                     self._open_pty()
                 if self._next_garbage is not None and now >= self._next_garbage:
                     self._next_garbage = None
-                    if self._master is not None:
-                        self._send(self._garbage())
-                if self._master is not None and self._master in ready:
+                    if self.link_up:
+                        self._send(self._responder.garbage(self.faults))
+                if master is not None and master in ready and self.link_up:
                     self._receive()
         except BaseException as error:  # keep the failure for the test that owns the emulator
             self.error = error
@@ -391,7 +341,7 @@ class KheperaEmulator:
                 self._close_pty()
             elif action == "restore":
                 self._restore_at = None
-                if self._master is None:
+                if not self.link_up:
                     self._open_pty()
             done.set()
 
@@ -402,21 +352,12 @@ class KheperaEmulator:
             self._garbage_rate = rate
             self._next_garbage = None
         if rate > 0 and self._next_garbage is None:
-            self._next_garbage = now + float(self._rng.exponential(1.0 / rate))
+            self._next_garbage = now + self._responder.garbage_interval(rate)
         timers = [t for t in (self._restore_at, self._next_garbage) if t is not None]
         return max(0.0, min(timers) - now) if timers else None
 
     def _receive(self) -> None:
-        if self._master is None:
-            return
-        try:
-            data = os.read(self._master, 4096)
-        except BlockingIOError:
-            return
-        except OSError as error:
-            if error.errno == errno.EIO:  # cannot happen while we hold the slave; be safe
-                return
-            raise
+        data = self._pty.read() if self._pty is not None else b""
         byte_time = self.faults.byte_time_s
         start = max(time.monotonic(), self._rx_free)
         self._rx_free = start + len(data) * byte_time
@@ -433,7 +374,7 @@ class KheperaEmulator:
             if line and not discarded:
                 self._sleep_until(start + (end + 1) * byte_time)
                 self._handle(line)
-                if self._master is None or self._stopping.is_set():
+                if not self.link_up or self._stopping.is_set():
                     return
         self._append(data[position:])
 
@@ -451,39 +392,18 @@ class KheperaEmulator:
             self._stopping.wait(delay)
 
     def _handle(self, line: bytes) -> None:
-        try:
-            command: protocol.Command | None = protocol.parse_command(line)
-        except ProtocolError:
-            command = None
-        applied = not self._chance(self.faults.drop_command)
-        with self._log_changed:
-            self._log.append(Received(time.monotonic(), line, command, applied))
-            self._log_changed.notify_all()
-        if not applied:
-            return
-        if command is None:
-            known = bool(line) and chr(line[0]) in protocol.COMMANDS
-            if known and self.config.bad_arguments == "silent":
-                return
-            reply = protocol.NOT_FOUND_LINE + self.config.reply_terminator
-        else:
-            values = self.firmware.execute(command)
-            reply = protocol.encode_reply(
-                command.letter, *values, terminator=self.config.reply_terminator
-            )
         faults = self.faults
-        if faults.mute:
+        response = self._responder.respond(line, faults)
+        with self._log_changed:
+            self._log.append(response.received)
+            self._log_changed.notify_all()
+        if response.reply is None:
             return
-        delay = faults.latency_s
-        if faults.jitter_s > 0:
-            delay += float(self._rng.uniform(0.0, faults.jitter_s))
-        if delay > 0:
-            self._stopping.wait(delay)
-        if self._chance(faults.drop_reply):
-            return
-        if self._chance(faults.garbage_before_reply):
-            reply = self._garbage() + reply
-        self._send(reply)
+        if response.delay > 0:
+            self._stopping.wait(response.delay)
+        reply = self._responder.deliver(response.reply, faults)
+        if reply is not None:
+            self._send(reply)
 
     def _reset_robot(self) -> None:
         self.firmware.reset()
@@ -495,125 +415,11 @@ class KheperaEmulator:
         terminator = self.config.reply_terminator
         self._send(b"".join(line.encode("ascii") + terminator for line in self.config.banner))
 
-    def _chance(self, probability: float) -> bool:
-        """True with ``probability`` (no random number is drawn when it is 0)."""
-        return probability > 0 and bool(self._rng.random() < probability)
-
-    def _garbage(self) -> bytes:
-        faults = self.faults
-        size = int(self._rng.integers(1, faults.garbage_max_bytes + 1))
-        body = self._rng.integers(0, 256, size=size, dtype=np.uint8)
-        body[(body == 0x0A) | (body == 0x0D)] = 0xFF
-        if 0x61 <= body[0] <= 0x7A:
-            body[0] = 0xFE
-        return body.tobytes() + (b"\r\n" if faults.garbage_terminated else b"")
-
     def _send(self, data: bytes) -> None:
         """Write to the host, after the wire time of everything sent before and of ``data``."""
         byte_time = self.faults.byte_time_s
         if byte_time > 0:
             self._tx_free = max(time.monotonic(), self._tx_free) + len(data) * byte_time
             self._sleep_until(self._tx_free)
-        if self._master is None:
-            return
-        try:
-            os.write(self._master, data)
-        except BlockingIOError:
-            pass  # the host does not read and its buffer is full: bytes are lost, as on a UART
-        except OSError as error:
-            if error.errno != errno.EIO:
-                raise
-
-
-class EmulatorFleet:
-    """Many emulated robots in one shared world, each on its own pseudo-terminal.
-
-    Parameters
-    ----------
-    count:
-        Number of robots.
-    world:
-        The shared world; a new :class:`EmulatedWorld` when None.
-    poses:
-        Start poses ``(x, y, theta)`` (metres, radians); by default a row along x, 0.2 m apart.
-    config:
-        Template for every robot (its ``name``, ``pose`` and ``seed`` are replaced per robot:
-        ``khepera00``, ``khepera01``, ...; seeds ``seed + k`` when a seed is given).
-    faults:
-        Initial faults of every robot (each robot gets its own copy).
-    link_dir:
-        Directory holding all links; a fresh temporary directory when None.
-    """
-
-    def __init__(
-        self,
-        count: int,
-        *,
-        world: EmulatedWorld | None = None,
-        poses: Sequence[Sequence[float]] | None = None,
-        config: EmulatorConfig | None = None,
-        faults: Faults | None = None,
-        link_dir: str | None = None,
-    ) -> None:
-        if count < 1:
-            raise EmulatorError(f"count: need at least one robot, got {count}")
-        if poses is not None and len(poses) != count:
-            raise EmulatorError(f"poses: {len(poses)} poses for {count} robots")
-        self.world = world if world is not None else EmulatedWorld()
-        self._own_dir = link_dir is None
-        self._dir = Path(link_dir or tempfile.mkdtemp(prefix="flocklab-fleet-"))
-        template = config or EmulatorConfig()
-        self.emulators: list[KheperaEmulator] = []
-        for k in range(count):
-            pose = tuple(float(c) for c in poses[k]) if poses is not None else (0.2 * k, 0.0, 0.0)
-            robot = replace(
-                template,
-                name=f"khepera{k:02d}",
-                pose=pose,
-                link_dir=str(self._dir),
-                seed=None if template.seed is None else template.seed + k,
-            )
-            self.emulators.append(KheperaEmulator(robot, self.world, faults=faults))
-
-    def start(self) -> list[str]:
-        """Start every robot; return their stable paths. Stops those started if one fails."""
-        try:
-            for emulator in self.emulators:
-                emulator.start()
-        except BaseException:
-            self.stop()
-            raise
-        return self.paths
-
-    def stop(self) -> None:
-        """Stop every robot and remove the links."""
-        for emulator in self.emulators:
-            emulator.stop()
-        if self._own_dir:
-            shutil.rmtree(self._dir, ignore_errors=True)
-
-    @property
-    def paths(self) -> list[str]:
-        """The stable paths, in robot order."""
-        return [e.path for e in self.emulators]
-
-    def __len__(self) -> int:
-        return len(self.emulators)
-
-    def __getitem__(self, k: int) -> KheperaEmulator:
-        return self.emulators[k]
-
-    def __iter__(self) -> Iterator[KheperaEmulator]:
-        return iter(self.emulators)
-
-    def __enter__(self) -> EmulatorFleet:
-        self.start()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
+        if self._pty is not None:
+            self._pty.write(data)

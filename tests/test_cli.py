@@ -31,8 +31,8 @@ def test_unknown_command_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_module_entry_point_runs() -> None:
     done = subprocess.run(
-        [sys.executable, "-m", "flocklab", "--version"], capture_output=True, text=True, check=False,
-        timeout=60,
+        [sys.executable, "-m", "flocklab", "--version"],
+        capture_output=True, text=True, check=False, timeout=60,
     )
     assert done.returncode == 0
     assert done.stdout.startswith("flocklab ")

@@ -13,7 +13,8 @@ import pytest
 import serial
 
 from robots import protocol as p
-from robots.emulator import EmulatorConfig, EmulatorFleet, Faults, KheperaEmulator
+from robots.emulator import EmulatorConfig, Faults, KheperaEmulator
+from robots.emulator_fleet import EmulatorFleet
 from robots.errors import EmulatorError, RobotConfigError
 from robots.firmware import Firmware
 from robots.world import EmulatedWorld, WorldConfig

@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from robots.emulator import EmulatorFleet
+from robots.emulator_fleet import EmulatorFleet
 from robots.emulator_config import EmulatorConfig, Faults
 from robots.errors import PortError, RobotConfigError, RobotError
 from robots.fleet import Fleet, FleetConfig, RobotHealth, Ticker, TickDelivery

@@ -31,8 +31,8 @@ from robots.safety import StopOnExit
 from robots.transport import SerialSettings, Transport
 from robots.units import KheperaUnits, unicycle_to_wheels
 
-# Fast reconnects; a reply timeout far beyond a round trip on a loaded machine (tens of ms at worst),
-# so that only an injected fault makes an attempt time out.
+# Fast reconnects; a reply timeout far beyond a round trip on a loaded machine (tens of ms at
+# worst), so that only an injected fault makes an attempt time out.
 FAST = KheperaConfig(reply_timeout=1.0, reconnect_initial=0.02, reconnect_max=0.1)
 
 
@@ -352,7 +352,7 @@ def test_port_vanishes_and_comes_back(robot: Khepera, emulator: KheperaEmulator)
         robot.set_wheel_speeds(6, 6)
     emulator.restore_link()
     reply = None
-    deadline = time.monotonic() + 30.0  # back-off is 20..100 ms: within a second or so it reconnects
+    deadline = time.monotonic() + 30.0  # back-off is 20..100 ms: it reconnects within a second
     while reply is None and time.monotonic() < deadline:
         try:
             reply = robot.version()

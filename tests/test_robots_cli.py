@@ -13,7 +13,7 @@ import pytest
 
 from flocklab.cli import main
 from conftest import Spawn
-from robots.emulator import EmulatorFleet
+from robots.emulator_fleet import EmulatorFleet
 from robots.emulator_config import EmulatorConfig
 from robots.khepera import Khepera
 from robots.units import unicycle_to_wheels

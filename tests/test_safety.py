@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robots.emulator import EmulatorFleet
+from robots.emulator_fleet import EmulatorFleet
 from robots.emulator_config import EmulatorConfig
 from robots.errors import RobotConfigError
 from robots.khepera import Khepera, KheperaConfig

@@ -29,7 +29,7 @@ import numpy as np
 
 from flocklab.cli import CliError
 from flocklab.progress import Progress
-from robots.emulator import EmulatorFleet
+from robots.emulator_fleet import EmulatorFleet
 from robots.emulator_config import Faults
 from robots.errors import RobotConfigError, RobotError
 from robots.fleet import Ticker
