@@ -21,61 +21,8 @@ b'D,5,-5\\r'
 
 from __future__ import annotations
 
-from robots.commands import (
-    COMMANDS,
-    ArgSpec,
-    Command,
-    CommandSpec,
-    command_spec,
-    encode,
-    parse_command,
-)
-from robots.replies import (
-    NOT_FOUND_LINE,
-    ControllerStatus,
-    Item,
-    Junk,
-    LineReader,
-    NotFound,
-    Reply,
-    WheelStatus,
-    ambient,
-    analog,
-    check_reply,
-    encode_reply,
-    extension_byte,
-    parse_line,
-    positions,
-    proximity,
-    speeds,
-    status,
-    version,
-)
+from robots import commands, replies
+from robots.commands import *  # noqa: F403  (the face re-exports both halves)
+from robots.replies import *  # noqa: F403
 
-__all__ = [
-    "COMMANDS",
-    "NOT_FOUND_LINE",
-    "ArgSpec",
-    "Command",
-    "CommandSpec",
-    "ControllerStatus",
-    "Item",
-    "Junk",
-    "LineReader",
-    "NotFound",
-    "Reply",
-    "WheelStatus",
-    "ambient",
-    "analog",
-    "check_reply",
-    "command_spec",
-    "encode",
-    "encode_reply",
-    "extension_byte",
-    "parse_line",
-    "positions",
-    "proximity",
-    "speeds",
-    "status",
-    "version",
-]
+__all__ = [*commands.__all__, *replies.__all__]
