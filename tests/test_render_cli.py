@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ from vision.rig import synthetic_rig
 from vision.sources import ReplaySource
 
 REPO = Path(__file__).resolve().parent.parent
-FLOCKLAB = REPO / ".venv" / "bin" / "flocklab"
+FLOCKLAB = Path(sys.executable).with_name("flocklab")  # the console script of this interpreter
 
 
 def _render(out: Path, *extra: str) -> int:

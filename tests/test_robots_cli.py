@@ -19,6 +19,9 @@ from robots.khepera import Khepera
 from robots.units import unicycle_to_wheels
 
 FLOCKLAB = Path(sys.executable).with_name("flocklab")
+# A reply timeout far beyond a round trip on a loaded machine, for the tests that count exactly
+# what a robot received (a retried command would arrive twice).
+PATIENT = ["--timeout", "1"]
 
 
 @pytest.fixture
@@ -37,7 +40,7 @@ def one_error_line(err: str, port: str) -> None:
 def test_ping_prints_version_and_round_trip(
     emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert main(["robots", "ping", *emulators.paths, "--count", "3"]) == 0
+    assert main(["robots", "ping", *emulators.paths, "--count", "3", *PATIENT]) == 0
     out = capsys.readouterr().out.splitlines()
     assert "rtt median ms" in out[0]
     for path, line in zip(emulators.paths, out[1:], strict=True):
@@ -70,7 +73,7 @@ def test_ping_a_robot_that_does_not_answer(
     emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
 ) -> None:
     emulators[1].faults.mute = True
-    assert main(["robots", "ping", *emulators.paths, "--timeout", "0.05"]) == 1
+    assert main(["robots", "ping", *emulators.paths, "--timeout", "0.5"]) == 1
     captured = capsys.readouterr()
     assert emulators.paths[0] in captured.out  # the robot that answers is still reported
     one_error_line(captured.err, emulators.paths[1])
@@ -88,7 +91,7 @@ def test_ping_something_that_is_not_a_khepera(capsys: pytest.CaptureFixture[str]
 def test_drive_then_stop(emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]) -> None:
     emu = emulators[0]
     args = ["robots", "drive", emu.path, "--v", "0.1", "--omega", "0.4", "--seconds", "0.4",
-            "--baud", "115200"]
+            "--baud", "115200", *PATIENT]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "stop confirmed" in out
@@ -128,7 +131,7 @@ def test_drive_interrupted_stops_the_robot(
 
 
 def test_stop(emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["robots", "stop", *emulators.paths]) == 0
+    assert main(["robots", "stop", *emulators.paths, *PATIENT]) == 0
     out = capsys.readouterr().out
     for emu in emulators:
         assert f"{emu.path}: stopped (d confirmed)" in out
@@ -171,8 +174,8 @@ def test_emulate_prints_paths_and_runs_until_a_signal(spawn: Spawn, sig: signal.
     assert proc.stdout is not None
     paths = [proc.stdout.readline().strip() for _ in range(3)]
     assert all(os.path.islink(p) for p in paths), paths
-    assert main(["robots", "ping", *paths]) == 0
-    assert main(["robots", "drive", paths[1], "--seconds", "0.16"]) == 0
+    assert main(["robots", "ping", *paths, *PATIENT]) == 0
+    assert main(["robots", "drive", paths[1], "--seconds", "0.16", *PATIENT]) == 0
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -19,7 +20,7 @@ from vision.motion import random_motion
 from vision.render import Renderer
 from vision.rig import synthetic_rig
 
-FLOCKLAB = Path(__file__).resolve().parent.parent / ".venv" / "bin" / "flocklab"
+FLOCKLAB = Path(sys.executable).with_name("flocklab")  # the console script of this interpreter
 
 
 def json_lines(text: str) -> list[dict]:
