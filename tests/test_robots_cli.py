@@ -12,12 +12,16 @@ from pathlib import Path
 import pytest
 
 from flocklab.cli import main
-from robots.emulator import EmulatorFleet
+from conftest import Spawn
+from robots.emulator_fleet import EmulatorFleet
 from robots.emulator_config import EmulatorConfig
 from robots.khepera import Khepera
 from robots.model import KheperaModel
 
 FLOCKLAB = Path(sys.executable).with_name("flocklab")
+# A reply timeout far beyond a round trip on a loaded machine, for the tests that count exactly
+# what a robot received (a retried command would arrive twice).
+PATIENT = ["--timeout", "1"]
 
 
 @pytest.fixture
@@ -36,7 +40,7 @@ def one_error_line(err: str, port: str) -> None:
 def test_ping_prints_version_and_round_trip(
     emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert main(["robots", "ping", *emulators.paths, "--count", "3"]) == 0
+    assert main(["robots", "ping", *emulators.paths, "--count", "3", *PATIENT]) == 0
     out = capsys.readouterr().out.splitlines()
     assert "rtt median ms" in out[0]
     for path, line in zip(emulators.paths, out[1:], strict=True):
@@ -69,7 +73,7 @@ def test_ping_a_robot_that_does_not_answer(
     emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
 ) -> None:
     emulators[1].faults.mute = True
-    assert main(["robots", "ping", *emulators.paths, "--timeout", "0.05"]) == 1
+    assert main(["robots", "ping", *emulators.paths, "--timeout", "0.5"]) == 1
     captured = capsys.readouterr()
     assert emulators.paths[0] in captured.out  # the robot that answers is still reported
     one_error_line(captured.err, emulators.paths[1])
@@ -87,7 +91,7 @@ def test_ping_something_that_is_not_a_khepera(capsys: pytest.CaptureFixture[str]
 def test_drive_then_stop(emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]) -> None:
     emu = emulators[0]
     args = ["robots", "drive", emu.path, "--v", "0.1", "--omega", "0.4", "--seconds", "0.4",
-            "--baud", "115200"]
+            "--baud", "115200", *PATIENT]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "stop confirmed" in out
@@ -113,29 +117,21 @@ def test_drive_a_robot_that_falls_silent_still_ends_stopped_or_says_so(
     "sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 128 + signal.SIGTERM)]
 )
 def test_drive_interrupted_stops_the_robot(
-    emulators: EmulatorFleet, sig: signal.Signals, code: int
+    emulators: EmulatorFleet, spawn: Spawn, sig: signal.Signals, code: int
 ) -> None:
     emu = emulators[0]
-    proc = subprocess.Popen(
-        [str(FLOCKLAB), "robots", "drive", emu.path, "--v", "0.1", "--seconds", "60"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    try:
-        moving = emu.wait_for(lambda r: r.letter == "D" and r.args == (12, 12), 30.0)
-        assert moving is not None, "the drive never started"
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    proc = spawn([str(FLOCKLAB), "robots", "drive", emu.path, "--v", "0.1", "--seconds", "60"])
+    moving = emu.wait_for(lambda r: r.letter == "D" and r.args == (12, 12), 30.0)
+    assert moving is not None, "the drive never started"
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
     assert proc.returncode == code, err
     assert [r.args for r in emu.received if r.letter == "D"][-1] == (0, 0)
     assert emu.world.targets(emu.index) == (0.0, 0.0)
 
 
 def test_stop(emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["robots", "stop", *emulators.paths]) == 0
+    assert main(["robots", "stop", *emulators.paths, *PATIENT]) == 0
     out = capsys.readouterr().out
     for emu in emulators:
         assert f"{emu.path}: stopped (d confirmed)" in out
@@ -173,23 +169,15 @@ def test_bad_options_exit_2_naming_the_option(
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_emulate_prints_paths_and_runs_until_a_signal(sig: signal.Signals) -> None:
-    proc = subprocess.Popen(
-        [str(FLOCKLAB), "robots", "emulate", "--count", "3"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        paths = [proc.stdout.readline().strip() for _ in range(3)]
-        assert all(os.path.islink(p) for p in paths), paths
-        assert main(["robots", "ping", *paths]) == 0
-        assert main(["robots", "drive", paths[1], "--seconds", "0.16"]) == 0
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+def test_emulate_prints_paths_and_runs_until_a_signal(spawn: Spawn, sig: signal.Signals) -> None:
+    proc = spawn([str(FLOCKLAB), "robots", "emulate", "--count", "3"])
+    assert proc.stdout is not None
+    paths = [proc.stdout.readline().strip() for _ in range(3)]
+    assert all(os.path.islink(p) for p in paths), paths
+    assert main(["robots", "ping", *paths, *PATIENT]) == 0
+    assert main(["robots", "drive", paths[1], "--seconds", "0.16", *PATIENT]) == 0
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
     assert not any(os.path.exists(p) for p in paths)  # the links were removed
 

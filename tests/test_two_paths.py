@@ -26,7 +26,8 @@ import numpy as np
 import pytest
 
 from control.vehicles import Unicycle
-from robots.emulator import EmulatorConfig, EmulatorFleet
+from robots.emulator import EmulatorConfig
+from robots.emulator_fleet import EmulatorFleet
 from robots.fleet import Fleet, FleetConfig
 from robots.khepera import KheperaConfig
 from robots.model import KheperaModel
