@@ -132,3 +132,19 @@ def test_console_script_runs_the_ci_job() -> None:
                           timeout=120, check=False)
     assert done.returncode == 0, done.stderr
     assert "E/d^2" in done.stdout and done.stderr == ""
+
+
+def test_sim_sends_its_run_to_the_viewer_as_a_replay_would(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """``--save`` without ``--record``: the run is recorded to a temporary log and exported."""
+    from rerun.chunk import RrdReader
+
+    from recordings import rerun_layout as L
+
+    out = tmp_path / "sim.rrd"
+    data = run_json(capsys, "paper-7", "--steps", "12", "--save", str(out))
+    assert data["steps"] == 12
+    entities = {c.entity_path for c in RrdReader(out).stream().collect().stream()}
+    assert {L.ROBOTS, L.EDGES, L.RENDEZVOUS, L.ENERGY} <= entities
+    assert main(["sim", "paper-7", "--steps", "2", "--save", str(out)]) == 2  # never replaced unasked
+    assert "exists" in capsys.readouterr().err
+    assert main(["sim", "paper-7", "--steps", "2", "--save", str(out), "--overwrite"]) == 0

@@ -21,15 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from flocklab.cli import CliError
-from flocklab.progress import Progress
-from flocklab.run_files import open_run, run_cameras
+from flocklab.run_files import open_run, run_cameras, send_to_viewer
 from flocklab.viewer_options import add_viewer_options, viewer_target
 from recordings import schema
 from recordings.errors import RecordingError, ReplayError
 from recordings.reader import RunLog
 from recordings.replay import recorded_sources
-from recordings.rerun_export import expected_ticks, log_run, run_blueprint
-from recordings.rerun_sinks import open_stream
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -58,32 +55,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 def _view(args: argparse.Namespace, log: RunLog) -> None:
     target = viewer_target(args, overwrite=args.force)
-    if target is None:
-        return
-    cameras, height = run_cameras(log)
-    try:
-        rec = open_stream("flocklab", target, blueprint=run_blueprint(log))
-    except RecordingError as exc:
-        raise CliError(f"--save: {exc}") from None
-    if target.url is not None:
-        print(f"flocklab replay: streaming to {target.describe()}", file=sys.stderr)
-    try:
-        with Progress(expected_ticks(log.manifest), "ticks") as bar:
-            summary = log_run(log, rec, cameras=cameras, marker_height_m=height, frames=not args.no_frames,
-                              progress=bar.update_to)
-    finally:
-        rec.flush()
-        if not target.serve:
-            rec.disconnect()
-    print(f"{target.describe()}: {summary.ticks} ticks, {len(summary.entities)} entities, {summary.frames} frames")
-    if target.serve:
-        print("serving until Ctrl-C", file=sys.stderr)
-        try:
-            import threading
-
-            threading.Event().wait()
-        finally:
-            rec.disconnect()
+    if target is not None:
+        send_to_viewer(log, target, frames=not args.no_frames, who="flocklab replay")
 
 
 def _retrack(args: argparse.Namespace, log: RunLog) -> None:

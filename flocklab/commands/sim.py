@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ from control.simulator import RunSummary
 from flocklab import scenario as scen
 from flocklab.cli import CliError
 from flocklab.progress import Progress
+from flocklab.viewer_options import add_viewer_options, viewer_target
 from recordings.errors import RecordingError, RunExistsError
 
 
@@ -52,9 +54,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--record", type=Path, metavar="RUN.mcap",
                         help="record every tick to this run log (see docs/recordings.md)")
     parser.add_argument("--record-frames-every", type=int, metavar="N",
-                        help="with --record: also render the two synthetic cameras every N ticks and "
-                        "record their JPEG frames (2-D scenarios, at most 30 robots)")
-    parser.add_argument("--overwrite", action="store_true", help="with --record: replace an existing run file")
+                        help="with --record or a viewer: also render the two synthetic cameras every N ticks "
+                        "and record their JPEG frames (2-D scenarios, at most 30 robots)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an existing --record run file or --save recording")
+    add_viewer_options(parser)
     parser.set_defaults(handler=run)
 
 
@@ -170,19 +174,37 @@ def run(args: argparse.Namespace) -> int:
     """Handler of ``flocklab sim``."""
     sc = _scenario(args)
     every = args.record_frames_every
-    if every is not None and args.record is None:
-        raise CliError("--record-frames-every: needs --record RUN.mcap")
+    target = viewer_target(args, overwrite=args.overwrite)
+    if every is not None and args.record is None and target is None:
+        raise CliError("--record-frames-every: needs --record RUN.mcap or a viewer (--save, --spawn, --serve)")
     if every is not None and every < 1:
         raise CliError(f"--record-frames-every {every}: must be >= 1")
+    with tempfile.TemporaryDirectory(prefix="flocklab-sim-") as tmp:
+        # The viewer is sent the run's recording (the one asked for, or a temporary one): what it
+        # shows is what a replay of the run shows.
+        record = args.record if args.record is not None or target is None else Path(tmp) / "run.mcap"
+        summary = _simulate(sc, record, args.overwrite, every)
+        if target is not None:
+            from flocklab.run_files import open_run, send_to_viewer
+
+            send_to_viewer(open_run(record), target, who="flocklab sim")
+    data = report(sc, summary)
+    if args.json:
+        json.dump(data, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(_summary_text(data))
+    return 0
+
+
+def _simulate(sc: scen.Scenario, record: Path | None, overwrite: bool, every: int | None) -> RunSummary:
     try:
         with Progress(sc.steps, "steps") as bar:
-            if args.record is None:
-                summary = scen.simulate_scenario(sc, progress=bar.update_to)
-            else:
-                from flocklab.recording import record_simulation
+            if record is None:
+                return scen.simulate_scenario(sc, progress=bar.update_to)
+            from flocklab.recording import record_simulation
 
-                summary = record_simulation(sc, args.record, overwrite=args.overwrite, frames_every=every,
-                                            progress=bar.update_to)
+            return record_simulation(sc, record, overwrite=overwrite, frames_every=every, progress=bar.update_to)
     except ConfigError as exc:
         raise CliError(str(exc), 2) from None
     except ValueError as exc:
@@ -191,10 +213,3 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--record: {exc} (--overwrite replaces it)", 2) from None
     except RecordingError as exc:
         raise CliError(f"--record: {exc}", 1) from None
-    data = report(sc, summary)
-    if args.json:
-        json.dump(data, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        print(_summary_text(data))
-    return 0
