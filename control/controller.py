@@ -33,11 +33,14 @@ class RobotCommand:
         ``NONE``. At most ``l`` tasks are ever active (see :mod:`control.supervisor`).
     targets:
         ``(l,)`` int32 neighbour id / obstacle index of each task, -1 otherwise.
+    task_velocities:
+        ``(l, l)`` each task's own CLIK velocity (eq. 8), m/s, in priority order; zero rows pad.
     """
 
     velocity: np.ndarray
     tasks: np.ndarray
     targets: np.ndarray
+    task_velocities: np.ndarray
 
 
 class NSBController:
@@ -57,8 +60,8 @@ class NSBController:
         """Velocity and active tasks for the robot whose local view is ``view``."""
         tasks = select_tasks(view, self.params)
         velocity = composed_velocity(tasks, view.dim, self.params)
-        kinds, targets = task_codes(tasks, view.dim)
-        return RobotCommand(velocity=velocity, tasks=kinds, targets=targets)
+        kinds, targets, own = task_codes(tasks, view.dim)
+        return RobotCommand(velocity=velocity, tasks=kinds, targets=targets, task_velocities=own)
 
 
 class ReferenceFleetController:
@@ -91,8 +94,9 @@ class ReferenceFleetController:
         velocity = np.zeros((n, dim))
         kinds = np.full((n, dim), -1, dtype=np.int8)
         targets = np.full((n, dim), -1, dtype=np.int32)
+        own = np.zeros((n, dim, dim))
         for i in range(n):
             view = sense(i, positions, t, rendezvous, obstacles, self.params.r)
             out = self.robot.command(view)
-            velocity[i], kinds[i], targets[i] = out.velocity, out.tasks, out.targets
-        return ControlOutput(velocity=velocity, tasks=kinds, targets=targets)
+            velocity[i], kinds[i], targets[i], own[i] = out.velocity, out.tasks, out.targets, out.task_velocities
+        return ControlOutput(velocity=velocity, tasks=kinds, targets=targets, task_velocities=own)

@@ -187,6 +187,7 @@ class NSBFleetController:
         # Obstacles (rule 4), only for the robots whose obstacle-free velocity approaches one.
         obs_active = np.zeros(n, dtype=bool)
         obs_index = np.full(n, -1, dtype=np.int64)
+        obs_vel = np.zeros((n, dim))
         centres = np.asarray(obstacles.positions, dtype=float).reshape(-1, dim)
         clearance = np.asarray(obstacles.clearance, dtype=float).reshape(-1)
         if len(centres) and n:
@@ -203,7 +204,7 @@ class NSBFleetController:
             obs_active = obs_index >= 0
             sel = np.flatnonzero(obs_active)
             if len(sel):
-                sub_u, lat_keep, n_keep, rv_keep = self._with_obstacle(
+                sub_u, lat_keep, n_keep, rv_keep, sub_obs_vel = self._with_obstacle(
                     [px[sel] for px in p], centres[obs_index[sel]], clearance[obs_index[sel]],
                     [[rx[sel] for rx in row] for row in lat_rows],
                     [[vx[sel] for vx in vel] for vel in lat_vels],
@@ -211,11 +212,14 @@ class NSBFleetController:
                 )
                 for a in range(dim):
                     u[a][sel] = sub_u[a]
+                    obs_vel[sel, a] = sub_obs_vel[a]
                 n_lat[sel] = n_keep
                 rv_active[sel] = rv_keep
 
-        tasks, targets = _codes(obs_active, obs_index, n_lat, nb.indices, rv_active, dim)
-        return ControlOutput(velocity=np.column_stack(u), tasks=tasks, targets=targets)
+        tasks, targets, own = _codes(obs_active, obs_index, n_lat, nb.indices, rv_active, dim,
+                                     velocities=(obs_vel, np.stack([np.column_stack(v) for v in lat_vels], axis=1)
+                                                 if k else np.zeros((n, 0, dim)), np.column_stack(rv_vel)))
+        return ControlOutput(velocity=np.column_stack(u), tasks=tasks, targets=targets, task_velocities=own)
 
     def _lattice_slot(self, p: Vec, other: np.ndarray, active: np.ndarray) -> tuple[Vec, Vec]:
         """Unit rows ``p^_ij`` and CLIK velocities of one lattice slot for all robots.
@@ -245,11 +249,12 @@ class NSBFleetController:
         n_lat: np.ndarray,
         rv_vel: Vec,
         rv_active: np.ndarray,
-    ) -> tuple[Vec, np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[Vec, np.ndarray, np.ndarray, np.ndarray, Vec]:
         """Velocity with the obstacle first and the last task dropped per the drop rule.
 
         Works on the robots that took an obstacle task; returns their velocities, the lattice
-        masks and counts and the rendez-vous mask that remain active.
+        masks and counts and the rendez-vous mask that remain active, and the obstacle task's own
+        velocity.
         """
         prm = self.params
         m, dim = len(clearance), len(p)
@@ -274,7 +279,7 @@ class NSBFleetController:
             slots.append(([np.where(keep, vx, 0.0) for vx in vel], keep))
         slots.append(([np.where(rv_keep, vx, 0.0) for vx in rv_vel], rv_keep))
         velocity = _compose([obs_dir, *lat_rows, None], slots, prm.rank_tol, m, dim)
-        return velocity, lat_keep, n_keep, rv_keep
+        return velocity, lat_keep, n_keep, rv_keep, obs_vel
 
 
 def _codes(
@@ -284,26 +289,37 @@ def _codes(
     lat_index: np.ndarray,
     rv_active: np.ndarray,
     dim: int,
-) -> tuple[np.ndarray, np.ndarray]:
+    *,
+    velocities: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(n, dim)`` task codes and targets in priority order: obstacle, ``n_lat`` lattice tasks
-    toward the first neighbours of ``lat_index``, rendez-vous."""
+    toward the first neighbours of ``lat_index``, rendez-vous; and ``(n, dim, dim)`` each task's own
+    velocity, from ``velocities`` = (obstacle ``(n, dim)``, lattice slots ``(n, k, dim)``,
+    rendez-vous ``(n, dim)``)."""
+    obs_vel, lat_vel, rv_vel = velocities
     n, k = lat_index.shape
     offset = obs_active.astype(np.int64)
     columns_kind, columns_target = [], []
+    own = np.zeros((n, dim, dim))
     for col in range(dim):
         slot = col - offset  # which lattice slot lands in this column
-        kind = np.where(rv_active & (slot == n_lat), TaskKind.RENDEZVOUS, TaskKind.NONE)
+        is_rv = rv_active & (slot == n_lat)
+        kind = np.where(is_rv, TaskKind.RENDEZVOUS, TaskKind.NONE)
+        own[:, col] = np.where(is_rv[:, None], rv_vel, 0.0)
         target = np.full(n, -1, dtype=np.int64)
         for s in range(min(k, col + 1)):
             here = (slot == s) & (s < n_lat)
             kind = np.where(here, TaskKind.LATTICE, kind)
             target = np.where(here, lat_index[:, s], target)
+            own[:, col] = np.where(here[:, None], lat_vel[:, s], own[:, col])
         if col == 0:
             kind = np.where(obs_active, TaskKind.OBSTACLE, kind)
             target = np.where(obs_active, obs_index, target)
+            own[:, col] = np.where(obs_active[:, None], obs_vel, own[:, col])
         columns_kind.append(kind)
         columns_target.append(target)
     return (
         np.column_stack(columns_kind).astype(np.int8),
         np.column_stack(columns_target).astype(np.int32),
+        own,
     )

@@ -80,11 +80,15 @@ class ControlOutput:
     targets:
         ``(N, K)`` int32 index of each task's other party: the neighbour's robot index for a
         lattice task, the obstacle index for an obstacle task, -1 otherwise.
+    task_velocities:
+        ``(N, K, l)`` each active task's own CLIK velocity ``u_k`` (eq. 8), world frame, m/s,
+        before the null-space composition of eq. (9); zeros where ``tasks`` is ``NONE``.
     """
 
     velocity: np.ndarray
     tasks: np.ndarray = field(default_factory=lambda: np.empty((0, 0), dtype=np.int8))
     targets: np.ndarray = field(default_factory=lambda: np.empty((0, 0), dtype=np.int32))
+    task_velocities: np.ndarray = field(default_factory=lambda: np.empty((0, 0, 0)))
 
 
 class FleetController(Protocol):

@@ -104,6 +104,8 @@ class Tick:
     wheels:
         ``(N, 2)`` wheel speeds of a wheeled vehicle in its plant's units (Khepera speed units),
         what the lab would send this tick; ``None`` for integrators.
+    task_velocities:
+        ``(N, K, l)`` each active task's own velocity (see ``ControlOutput``), m/s.
     """
 
     step: int
@@ -118,6 +120,7 @@ class Tick:
     metrics: metrics.FlockMetrics
     measured_headings: np.ndarray | None = None
     wheels: np.ndarray | None = None
+    task_velocities: np.ndarray | None = None
 
 
 def run(
@@ -183,6 +186,7 @@ def run(
             metrics=metrics.measure(p, mission.d, mission.r, point),
             measured_headings=measured_h,
             wheels=wheels,
+            task_velocities=out.task_velocities,
         )
         p, h = vehicle.integrate(p, h, command, mission.dt)
         clock.advance()

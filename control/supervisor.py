@@ -142,13 +142,17 @@ def select_tasks(view: LocalView, params: NSBParams) -> list[Task]:
     return drop_last([obstacle, *tasks], view.dim, params.drop_rule)
 
 
-def task_codes(tasks: Sequence[Task], width: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(width,)`` int8 :class:`TaskKind` codes and int32 targets, padded with NONE / -1."""
+def task_codes(tasks: Sequence[Task], width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(width,)`` int8 :class:`TaskKind` codes, int32 targets and ``(width, l)`` task velocities
+    (each task's own CLIK velocity, m/s), padded with NONE / -1 / zeros."""
     if len(tasks) > width:
         raise ValueError(f"{len(tasks)} tasks do not fit in {width} columns")
     kinds = np.full(width, TaskKind.NONE, dtype=np.int8)
     targets = np.full(width, -1, dtype=np.int32)
+    own = [task.velocity() for task in tasks]
+    velocities = np.zeros((width, len(own[0]) if own else width))
     for k, task in enumerate(tasks):
         kinds[k] = task.kind
         targets[k] = task.target
-    return kinds, targets
+        velocities[k] = own[k]
+    return kinds, targets, velocities

@@ -53,22 +53,33 @@ def local_views_payload(ids: Sequence[int], positions: np.ndarray, r: float) -> 
     return {"r": float(r), "ids": [int(i) for i in ids], "neighbours": neighbours}
 
 
-def tasks_payload(ids: Sequence[int], tasks: np.ndarray, targets: np.ndarray) -> dict[str, Any]:
-    """``/control/tasks`` from a :class:`control.interface.ControlOutput`'s task codes and targets (rows)."""
+def tasks_payload(ids: Sequence[int], tasks: np.ndarray, targets: np.ndarray,
+                  velocities: np.ndarray | None = None) -> dict[str, Any]:
+    """``/control/tasks`` from a :class:`control.interface.ControlOutput`'s task codes, targets and
+    task velocities (rows; ``velocities`` ``(N, K, l)`` m/s, each task's own CLIK velocity, or
+    ``None`` / empty when the controller has none)."""
     names: list[list[str]] = []
     others: list[list[int]] = []
+    speeds: list[list[list[float]]] = []
     codes = np.asarray(tasks).tolist() if np.size(tasks) else [[] for _ in ids]
     parties = np.asarray(targets).tolist() if np.size(targets) else [[] for _ in ids]
-    for row_codes, row_parties in zip(codes, parties, strict=True):
-        row_names, row_others = [], []
-        for code, target in zip(row_codes, row_parties, strict=True):
+    own = np.asarray(velocities, dtype=float).tolist() if velocities is not None and np.size(velocities) else None
+    for r, (row_codes, row_parties) in enumerate(zip(codes, parties, strict=True)):
+        row_names, row_others, row_speeds = [], [], []
+        for k, (code, target) in enumerate(zip(row_codes, row_parties, strict=True)):
             if code == TaskKind.NONE:
                 continue
             row_names.append(_TASK_NAMES[code])
             row_others.append(int(ids[target]) if code == TaskKind.LATTICE and target >= 0 else int(target))
+            if own is not None:
+                row_speeds.append(own[r][k])
         names.append(row_names)
         others.append(row_others)
-    return {"ids": [int(i) for i in ids], "tasks": names, "targets": others}
+        speeds.append(row_speeds)
+    payload: dict[str, Any] = {"ids": [int(i) for i in ids], "tasks": names, "targets": others}
+    if own is not None:
+        payload["velocities"] = speeds
+    return payload
 
 
 def commands_payload(ids: Sequence[int], velocity: np.ndarray, command: np.ndarray, *,

@@ -69,7 +69,7 @@ def sim_messages(tick: Tick, ctx: SimContext) -> list[tuple[str, dict[str, Any]]
         (schema.POSES, poses),
         (schema.SCENE, _scene(tick, ctx, ids)),
         (schema.LOCAL_VIEWS, local_views_payload(ids, tick.measured, ctx.r)),
-        (schema.TASKS, tasks_payload(ids, tick.tasks, tick.targets)),
+        (schema.TASKS, tasks_payload(ids, tick.tasks, tick.targets, tick.task_velocities)),
         (schema.COMMANDS, commands_payload(ids, tick.velocity, tick.command, wheels=tick.wheels, sent=False)),
         (schema.METRICS, metrics_payload(ids, tick.positions, tick.metrics)),
     ]

@@ -175,7 +175,11 @@ _SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             "ids": _IDS,
             "tasks": _arr(_arr({"type": "string"}, "lattice | rendezvous | obstacle"), "per robot"),
             "targets": _arr(_arr(_INT, "neighbour id (lattice), obstacle index (obstacle), -1"), "per robot"),
+            "velocities": _arr(_arr(_arr(_NUM, "m/s, world frame"), "per task, in priority order"),
+                               "per robot: each active task's own CLIK velocity u_k (eq. 8 of the paper), "
+                               "before the null-space composition; absent for controllers without tasks"),
         },
+        ["ids", "tasks", "targets"],
     )),
     COMMANDS: ("flocklab.Commands", _obj(
         "Commands of the tick: the controller's desired world velocity, the vehicle command, the wheel speeds.",

@@ -57,6 +57,7 @@ def test_fleet_equals_the_per_robot_law(mission):
     np.testing.assert_array_equal(fast.tasks, reference.tasks)
     np.testing.assert_array_equal(fast.targets, reference.targets)
     np.testing.assert_allclose(fast.velocity, reference.velocity, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.task_velocities, reference.task_velocities, rtol=0, atol=1e-9)
     assert np.isfinite(fast.velocity).all()
 
 
@@ -77,6 +78,8 @@ def test_fleet_equals_the_per_robot_law_on_a_sweep_covering_every_task_pattern()
         reference = run(ReferenceFleetController(params), mission)
         np.testing.assert_array_equal(fast.tasks, reference.tasks)
         np.testing.assert_allclose(fast.velocity, reference.velocity, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(fast.task_velocities, reference.task_velocities, rtol=0, atol=1e-9)
+        assert not fast.task_velocities[fast.tasks < 0].any()  # padding columns carry no velocity
         patterns.update((dim, tuple(int(k) for k in row if k >= 0)) for row in fast.tasks)
     L, RV, OB = TaskKind.LATTICE, TaskKind.RENDEZVOUS, TaskKind.OBSTACLE
     expected = {

@@ -248,3 +248,28 @@ def test_a_tick_left_open_is_reported(tmp_path: Path) -> None:
     run = RunLog.open(path)
     assert [k for k, _, _ in run.ticks()] == [0]
     assert run.torn is not None and "not ended" in run.torn
+
+
+def test_tasks_are_recorded_with_their_own_velocities(tmp_path: Path) -> None:
+    """Each active task's CLIK velocity is logged beside the task, in priority order, and equals the
+    per-robot law's."""
+    from control.controller import ReferenceFleetController
+    from flocklab import scenario as scen
+    from flocklab.recording import record_simulation
+
+    sc = scen.with_overrides(scen.load("paper-7"), steps=5)
+    record_simulation(sc, tmp_path / "run.mcap")
+    run = RunLog.open(tmp_path / "run.mcap")
+    seen = 0
+    for _, _, msgs in run.ticks([schema.POSES, schema.TASKS]):
+        tasks, poses = msgs[schema.TASKS][0], msgs[schema.POSES][0]
+        xy = np.column_stack([poses["x"], poses["y"]])
+        mission = sc.make_mission()
+        ref = ReferenceFleetController(sc.nsb_params()).step(xy, np.zeros_like(xy), poses["t"], mission.rendezvous,
+                                                             mission.obstacles)
+        for row, (names, own) in enumerate(zip(tasks["tasks"], tasks["velocities"], strict=True)):
+            assert len(own) == len(names)
+            for k, u in enumerate(own):
+                np.testing.assert_allclose(u, ref.task_velocities[row, k], rtol=0, atol=1e-12)
+                seen += 1
+    assert seen > 0

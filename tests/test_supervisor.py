@@ -167,9 +167,13 @@ def test_drop_last_and_task_codes():
     tasks = select_tasks(view_of(positions, rv=[1.0, 0.0]), PARAMS)
     assert drop_last(tasks, 2, "dofs") == tasks
     assert drop_last(tasks, 2, "dimension") == tasks[:1]
-    kinds, targets = task_codes(tasks, 3)
+    kinds, targets, velocities = task_codes(tasks, 3)
     assert kinds.dtype == np.int8 and targets.dtype == np.int32
     np.testing.assert_array_equal(kinds, [L, RV, NONE])
+    assert velocities.shape == (3, 2)  # one row per column, the plane's velocity in each
+    np.testing.assert_array_equal(velocities[0], tasks[0].velocity())
+    np.testing.assert_array_equal(velocities[1], tasks[1].velocity())
+    np.testing.assert_array_equal(velocities[2], [0.0, 0.0])
     with pytest.raises(ValueError, match="do not fit"):
         task_codes(tasks, 1)
 
