@@ -234,7 +234,11 @@ class Distortion:
         # The working set: indices, targets, the current point, its residual and Jacobian.
         idx = np.arange(n)
         tx, ty, ref = target[:, 0], target[:, 1], scale_ref
-        x, y = tx.copy(), ty.copy()
+        # Start from the target itself, pulled inside the fold: a target beyond the fold radius (a
+        # barrel lens pushes points outwards) sits where the Jacobian nearly vanishes, and Newton
+        # from there jumps into the outer branch of the polynomial and never comes back.
+        pull = np.minimum(1.0, 0.95 * self.r_fold / np.maximum(np.hypot(tx, ty), 1e-300))
+        x, y = tx * pull, ty * pull
         xd, yd, j00, j01, j10, j11 = self.parts(x, y)
         rx, ry = xd - tx, yd - ty
         err = np.hypot(rx, ry)

@@ -305,3 +305,14 @@ def test_invalid_models_are_rejected_naming_the_field(changes: dict, field: str)
     args = {"K": K, "dist": DIST14[:5], "image_size": (W, H)} | changes
     with pytest.raises(CalibrationError, match=rf"^{field}:"):
         CameraModel(**args)
+
+
+def test_undistort_recovers_a_point_whose_pixel_lies_beyond_the_fold_radius() -> None:
+    """A pincushion-then-barrel lens pushes a point just inside the fold out past it: Newton must not
+    start where the Jacobian vanishes (found by the property test above, once, under load)."""
+    cam = CameraModel(K, np.array([0.1657, 0.0, -0.003, -0.0028, -0.0656]), (W, H))
+    r = 0.98 * min(cam.distortion.r_fold, 1.2)
+    angle = np.deg2rad(-110)
+    xy = np.array([[r * np.cos(angle), r * np.sin(angle)]])
+    assert np.hypot(*cam.distortion.distort(xy)[0]) > cam.distortion.r_fold
+    np.testing.assert_allclose(cam.undistort_pixels(cam.distort_normalised(xy)), xy, rtol=0, atol=1e-9)
