@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +26,7 @@ from control.params import NSBParams
 from control.placement import random_headings, random_start
 from control.simulator import Mission, RunSummary, Tick, simulate
 from control.vehicles import HeadingMode, SingleIntegrator, Unicycle, Vehicle
-from robots.errors import RobotConfigError
+from flocklab.toml_fields import ROBOT_FIELDS, builtin_files, get, known, read_toml, resolve_file, robot_model, vector, wrap
 from robots.model import KheperaModel
 
 VEHICLES = ("integrator", "unicycle")
@@ -230,8 +228,7 @@ _TOP = {"name", "description", "agents", "dim", "controller", "d", "r", "dt", "s
 _TABLES = {
     "start": {"side", "centre", "min_spacing", "reach"},
     "rendezvous": {"position", "velocity"},
-    "vehicle": {"model", "heading", "look_ahead", "heading_gain", "dither", "max_speed",
-                "max_turn_rate_deg", "wheel_base"},
+    "vehicle": {"model", "heading", "look_ahead", "heading_gain", "dither"} | ROBOT_FIELDS,
     "noise": {"enabled", "position", "heading_deg", "delay_ticks"},
     "metrics": {"convergence_threshold"},
 }
@@ -239,33 +236,18 @@ _TABLES = {
 
 def builtin_names() -> list[str]:
     """Names of the scenarios shipped in ``flocklab/scenarios``."""
-    folder = resources.files("flocklab") / "scenarios"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return builtin_files("scenarios")
 
 
 def resolve(spec: str) -> Path:
     """Path of a scenario given as a built-in name or a file path."""
-    folder = resources.files("flocklab") / "scenarios"
-    candidate = folder / f"{spec}.toml"
-    if "/" not in spec and not spec.endswith(".toml") and candidate.is_file():
-        return Path(str(candidate))
-    path = Path(spec)
-    if not path.is_file():
-        raise ConfigError(
-            f"scenario {spec!r} is neither a built-in ({', '.join(builtin_names())}) nor a file"
-        )
-    return path
+    return resolve_file(spec, "scenarios", "scenario")
 
 
 def load(spec: str) -> Scenario:
     """Load and validate a scenario; every error names the file and the field."""
     path = resolve(spec)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path)
     try:
         return from_mapping(data, default_name=path.stem)
     except ConfigError as exc:
@@ -274,106 +256,66 @@ def load(spec: str) -> Scenario:
 
 def from_mapping(data: Mapping[str, Any], default_name: str = "scenario") -> Scenario:
     """Build a :class:`Scenario` from the TOML layout of the built-in files."""
-    _known(data, _TOP, "")
+    known(data, _TOP, "")
     for table, keys in _TABLES.items():
         if table in data:
             if not isinstance(data[table], Mapping):
                 raise ConfigError(f"field '{table}' must be a table")
-            _known(data[table], keys, f"{table}.")
-    kw: dict[str, Any] = {"name": _get(data, "name", str, default_name)}
-    kw["description"] = _get(data, "description", str, "")
+            known(data[table], keys, f"{table}.")
+    kw: dict[str, Any] = {"name": get(data, "name", str, default_name)}
+    kw["description"] = get(data, "description", str, "")
     for key in ("agents", "dim", "steps", "seed"):
         if key in data:
-            kw[key] = _get(data, key, int)
+            kw[key] = get(data, key, int)
     for key in ("d", "r", "dt", "obstacle_margin"):
         if key in data:
-            kw[key] = _get(data, key, float)
+            kw[key] = get(data, key, float)
     if "controller" in data:
-        kw["controller"] = _get(data, "controller", str)
+        kw["controller"] = get(data, "controller", str)
     dim = kw.get("dim", 2)
     start = data.get("start", {})
     if "side" in start:
-        kw["start_side"] = _get(start, "side", float, prefix="start.")
+        kw["start_side"] = get(start, "side", float, prefix="start.")
     if "min_spacing" in start:
-        kw["min_spacing"] = _get(start, "min_spacing", float, prefix="start.")
+        kw["min_spacing"] = get(start, "min_spacing", float, prefix="start.")
     if "reach" in start:
-        kw["start_reach"] = _get(start, "reach", float, prefix="start.")
-    kw["start_centre"] = _vector(start, "centre", "start.", (0.0,) * dim)
+        kw["start_reach"] = get(start, "reach", float, prefix="start.")
+    kw["start_centre"] = vector(start, "centre", "start.", (0.0,) * dim)
     if "rendezvous" in data:
         rv = data["rendezvous"]
-        kw["rendezvous"] = _vector(rv, "position", "rendezvous.", None)
-        kw["rendezvous_velocity"] = _vector(rv, "velocity", "rendezvous.", None)
+        kw["rendezvous"] = vector(rv, "position", "rendezvous.", None)
+        kw["rendezvous_velocity"] = vector(rv, "velocity", "rendezvous.", None)
     else:
         kw["rendezvous"] = None
     kw["obstacles"] = _obstacles(data.get("obstacles", []))
     vehicle = data.get("vehicle", {})
     if "model" in vehicle:
-        kw["vehicle"] = _get(vehicle, "model", str, prefix="vehicle.")
+        kw["vehicle"] = get(vehicle, "model", str, prefix="vehicle.")
     if "heading" in vehicle:
-        mode = _get(vehicle, "heading", str, prefix="vehicle.")
+        mode = get(vehicle, "heading", str, prefix="vehicle.")
         modes = [m.value for m in HeadingMode]
         if mode not in modes:
             raise ConfigError(f"field 'vehicle.heading' = {mode!r} must be one of {modes}")
         kw["heading"] = HeadingMode(mode)
     for key in ("look_ahead", "heading_gain"):
         if key in vehicle:
-            kw[key] = _get(vehicle, key, float, prefix="vehicle.")
+            kw[key] = get(vehicle, key, float, prefix="vehicle.")
     if "dither" in vehicle:
-        kw["dither"] = _get(vehicle, "dither", bool, prefix="vehicle.")
-    robot: dict[str, float] = {}
-    for key, name in (("max_speed", "v_max"), ("wheel_base", "wheel_base_m")):
-        if key in vehicle:
-            robot[name] = _get(vehicle, key, float, prefix="vehicle.")
-    if "max_turn_rate_deg" in vehicle:
-        robot["omega_max"] = math.radians(_get(vehicle, "max_turn_rate_deg", float, prefix="vehicle."))
-    kw["robot"] = _wrap("vehicle.", KheperaModel, robot)
+        kw["dither"] = get(vehicle, "dither", bool, prefix="vehicle.")
+    kw["robot"] = robot_model(vehicle, "vehicle.")
     noise = data.get("noise", {})
-    kw["noise_enabled"] = _get(noise, "enabled", bool, False, prefix="noise.")
+    kw["noise_enabled"] = get(noise, "enabled", bool, False, prefix="noise.")
     lab = MeasurementNoise.lab()
-    kw["noise"] = _wrap("noise.", MeasurementNoise, {
-        "position_bound": _get(noise, "position", float, lab.position_bound, prefix="noise."),
-        "heading_bound": math.radians(_get(noise, "heading_deg", float, 1.0, prefix="noise.")),
-        "delay_ticks": _get(noise, "delay_ticks", int, 0, prefix="noise."),
+    kw["noise"] = wrap("noise.", MeasurementNoise, {
+        "position_bound": get(noise, "position", float, lab.position_bound, prefix="noise."),
+        "heading_bound": math.radians(get(noise, "heading_deg", float, 1.0, prefix="noise.")),
+        "delay_ticks": get(noise, "delay_ticks", int, 0, prefix="noise."),
     })
     if "convergence_threshold" in data.get("metrics", {}):
-        kw["convergence_threshold"] = _get(data["metrics"], "convergence_threshold", float, prefix="metrics.")
+        kw["convergence_threshold"] = get(data["metrics"], "convergence_threshold", float, prefix="metrics.")
     kw["nsb"] = _params(data, "nsb", NSBParams)
     kw["olfati"] = _params(data, "olfati", OlfatiParams)
     return Scenario(**kw)
-
-
-def _known(table: Mapping[str, Any], known: set[str], prefix: str) -> None:
-    unknown = sorted(set(table) - known)
-    if unknown:
-        raise ConfigError(f"unknown field '{prefix}{unknown[0]}' (known: {', '.join(sorted(known))})")
-
-
-_MISSING = object()
-
-
-def _get(table: Mapping[str, Any], key: str, kind: type, default: Any = _MISSING, *, prefix: str = "") -> Any:
-    if key not in table:
-        if default is _MISSING:
-            raise ConfigError(f"field '{prefix}{key}' is missing")
-        return default
-    value = table[key]
-    if kind is float and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    if kind is int and isinstance(value, bool) or not isinstance(value, kind):
-        raise ConfigError(f"field '{prefix}{key}' = {value!r} must be of type {kind.__name__}")
-    return value
-
-
-def _vector(table: Mapping[str, Any], key: str, prefix: str, default: Any) -> tuple[float, ...] | None:
-    if key not in table:
-        return default
-    value = table[key]
-    ok = isinstance(value, list) and all(
-        isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in value
-    )
-    if not ok:
-        raise ConfigError(f"field '{prefix}{key}' = {value!r} must be a list of numbers")
-    return tuple(float(x) for x in value)
 
 
 def _obstacles(items: Any) -> tuple[Obstacle, ...]:
@@ -384,11 +326,11 @@ def _obstacles(items: Any) -> tuple[Obstacle, ...]:
         prefix = f"obstacles[{k}]."
         if not isinstance(item, Mapping):
             raise ConfigError(f"field 'obstacles[{k}]' must be a table")
-        _known(item, {"centre", "radius"}, prefix)
-        centre = _vector(item, "centre", prefix, None)
+        known(item, {"centre", "radius"}, prefix)
+        centre = vector(item, "centre", prefix, None)
         if centre is None:
             raise ConfigError(f"field '{prefix}centre' is missing")
-        out.append(Obstacle(centre, _get(item, "radius", float, prefix=prefix)))
+        out.append(Obstacle(centre, get(item, "radius", float, prefix=prefix)))
     return tuple(out)
 
 
@@ -399,18 +341,7 @@ def _params(data: Mapping[str, Any], table: str, cls: type) -> Any:
     for key in ("d", "r", "period", "max_speed"):
         if key in values:
             raise ConfigError(f"field '{table}.{key}' is set by the scenario, not in [{table}]")
-    return _wrap(f"{table}.", cls, dict(values))
-
-
-def _wrap(prefix: str, cls: type, values: dict[str, Any]) -> Any:
-    known = {f.name for f in dataclasses.fields(cls)}
-    _known(values, known, prefix)
-    try:
-        return cls(**values)
-    except (ConfigError, RobotConfigError) as exc:
-        raise ConfigError(f"[{prefix.rstrip('.')}] {exc}") from None
-    except TypeError as exc:
-        raise ConfigError(f"[{prefix.rstrip('.')}] {exc}") from None
+    return wrap(f"{table}.", cls, dict(values))
 
 
 # -- command-line overrides ------------------------------------------------------------------------
