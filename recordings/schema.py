@@ -35,7 +35,7 @@ from typing import Any
 from recordings.errors import PayloadError
 
 #: (major, minor) of the run-log schema written by this code.
-SCHEMA_VERSION: tuple[int, int] = (1, 0)
+SCHEMA_VERSION: tuple[int, int] = (1, 1)
 
 #: MCAP message encoding and schema encoding of every channel.
 MESSAGE_ENCODING = "json"
@@ -49,6 +49,7 @@ TICK = "/tick"
 POSES = "/poses"
 SCENE = "/scene"
 LOCAL_VIEWS = "/control/local_views"
+CONTROL_INPUTS = "/control/inputs"
 TASKS = "/control/tasks"
 COMMANDS = "/control/commands"
 LINKS = "/robots/links"
@@ -168,6 +169,14 @@ _SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         "Each robot's local view: the ids of the neighbours strictly within the interaction range r.",
         {"r": {"type": "number", "description": "interaction range, m"}, "ids": _IDS,
          "neighbours": _arr(_arr(_INT, "neighbour ids"), "per robot")},
+    )),
+    CONTROL_INPUTS: ("flocklab.ControlInputs", _obj(
+        "What the lab loop's controllers were given at a vision tick (schema 1.1): the known robots' "
+        "positions and headings as the controllers saw them, the time, and which robots were controlled "
+        "(the others were commanded to stop and held as neighbours where last seen). World frame.",
+        {"t": {"type": "number", "description": "time of the poses, s, run clock"}, "ids": _IDS,
+         "x": _arr(_NUM, "m"), "y": _arr(_NUM, "m"), "theta": _arr(_NUM, "heading, rad"),
+         "active": _arr({"type": "boolean"}, "controlled this tick (false: stopped, held where last seen)")},
     )),
     TASKS: ("flocklab.Tasks", _obj(
         "Each robot's active NSB tasks in priority order (highest first) and the other party of each.",

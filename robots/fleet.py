@@ -198,6 +198,8 @@ class _RobotThread(threading.Thread):
         self.halt_error = ""
         self.confirmed: tuple[int, float] = (-1, float("nan"))
         """The latest confirmed fleet command: its tick and ``time.monotonic()`` of its reply."""
+        self.finished = -1
+        """The latest fleet tick whose exchange ended (confirmed or failed), or that was skipped."""
         self.commands_confirmed = 0
         self.ticks_skipped = 0
         self.watchdog_stops = 0
@@ -211,20 +213,23 @@ class _RobotThread(threading.Thread):
                 raise RobotError("the fleet was halted; no more commands", port=self.robot.port)
             if self._pending is not None:
                 self.ticks_skipped += 1
+                self.finished = self._pending[0]
             self._pending = (tick, left, right)
             self._watchdog.feed(time.monotonic())
-            self._cond.notify()
+            self._cond.notify_all()
 
     def request_halt(self, deadline: float) -> None:
         with self._cond:
+            if self._pending is not None:
+                self.finished = self._pending[0]
             self._pending = None
             self._halt_deadline = deadline
-            self._cond.notify()
+            self._cond.notify_all()
 
     def close(self) -> None:
         with self._cond:
             self._closing = True
-            self._cond.notify()
+            self._cond.notify_all()
 
     def run(self) -> None:
         while True:
@@ -268,10 +273,23 @@ class _RobotThread(threading.Thread):
         except RobotError:
             self._clean.append(False)
             self.interruptions += 1
-            return
-        self._clean.append(self.robot.last_attempts == 1)
-        self.confirmed = (tick, time.monotonic())
-        self.commands_confirmed += 1
+        else:
+            self._clean.append(self.robot.last_attempts == 1)
+            self.confirmed = (tick, time.monotonic())
+            self.commands_confirmed += 1
+        with self._cond:
+            self.finished = tick
+            self._cond.notify_all()
+
+    def wait_finished(self, tick: int, deadline: float) -> bool:
+        """Wait until the exchange of fleet tick ``tick`` ended (or ``deadline``, monotonic s)."""
+        with self._cond:
+            while self.finished < tick:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+            return True
 
     def _watchdog_stop(self) -> None:
         try:
@@ -416,6 +434,22 @@ class Fleet:
         for thread, (left, right) in zip(self._threads, array.tolist(), strict=True):
             thread.post(self._tick, left, right)
         return self._tick
+
+    def wait_done(self, tick: int, timeout: float) -> NDArray[np.bool_]:
+        """Wait until every robot's exchange of fleet tick ``tick`` ended: confirmed, failed
+        (timeout, lost link) or overtaken by a newer tick. At most ``timeout`` seconds in all.
+
+        A loop on a simulated clock calls it before it moves the clock on, so every robot has
+        received its command at the simulated time it was sent.
+
+        Returns
+        -------
+        ``(n,)`` bool: which robots confirmed that tick's command.
+        """
+        deadline = time.monotonic() + float(timeout)
+        for thread in self._threads:
+            thread.wait_finished(tick, deadline)
+        return np.array([t.confirmed[0] == tick for t in self._threads], dtype=bool)
 
     def deliveries(self) -> list[TickDelivery]:
         """Recent ticks' delivery records, oldest first (the latest tick once the next is sent)."""
