@@ -88,11 +88,11 @@ def _recording_path(args: argparse.Namespace, exp: Experiment) -> Path | None:
     path = args.record if args.record is not None else exp.recording.resolved(exp.name)
     if path is None:
         return None
+    where = "--record" if args.record is not None else f"{exp.path}: field 'recording.path'"
     if not path.parent.is_dir():
-        raise CliError(f"{'--record' if args.record else f"{exp.path}: field 'recording.path'"}: folder {path.parent} does not exist")
+        raise CliError(f"{where}: folder {path.parent} does not exist")
     if path.exists() and not (args.overwrite or exp.recording.overwrite):
-        raise CliError(f"{'--record' if args.record else f"{exp.path}: field 'recording.path'"}: {path} exists; "
-                       "refusing to overwrite it (--overwrite replaces it)")
+        raise CliError(f"{where}: {path} exists; refusing to overwrite it (--overwrite replaces it)")
     return path
 
 
