@@ -253,6 +253,9 @@ def build_demo_rig(
         ids = tuple(int(i) for i in markers.ids)
         cameras = synthetic_rig(table=table, height=2.0 * max(1.0, table[0] / BASE_TABLE_M[0]))
         renderer = Renderer(markers, table=table, rng=sc.seed)
+        start = Scene(0.0, np.asarray(ids), positions, headings)
+        for cam in cameras:  # builds the renderer's per-camera floor now, not in the first tick
+            renderer.render_exact(cam, start)
         mission = sc.make_mission()
         settings = LoopSettings(
             robot_ids=ids, nsb=sc.nsb_params(), rendezvous=mission.rendezvous,

@@ -1,0 +1,111 @@
+"""End to end: the demo with vision, driver and emulator all real (synthetic frames, real ptys).
+
+Most runs use the simulated clock (``--fast``): deterministic for the seed and independent of the
+machine's load. One run is in real time, with wide margins. Every emulator, pty and driver thread
+is ended by the rig's context manager, also when a test fails.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flocklab.clock import MonotonicClock, SimulatedClock
+from flocklab.demo_rig import DemoFault, build_demo_rig, demo_scenario
+from flocklab.loop import run_loop
+from flocklab.loop_record import LoopRecording, loop_manifest, recontrol_loop
+from recordings import schema
+from recordings.reader import RunLog
+
+ROOT = Path(__file__).resolve().parents[1]
+DIAMETER = 0.07
+
+
+def _run(tmp_path: Path, *, seconds: float, faults=(), scenario=None, clock=None, record: bool = True):
+    clock = clock if clock is not None else SimulatedClock()
+    with build_demo_rig(clock, scenario=scenario, seconds=seconds, faults=faults) as rig:
+        if record:
+            manifest = loop_manifest("demo", rig.settings, rig.parts.vehicle, cameras=[c.name for c in rig.cameras])
+            rig.parts.recording = LoopRecording(tmp_path / "run.mcap", manifest, rig.settings)
+        summary = run_loop(rig.parts, rig.settings, clock)
+        received = [[r for r in emu.received if r.command is not None and r.command.letter == "D"]
+                    for emu in rig.emulators]
+    return summary, received
+
+
+def _ends_stopped(received) -> bool:
+    return all(lines and list(lines[-1].command.args) == [0, 0] for lines in received)
+
+
+def test_seven_robots_reach_a_lattice_without_collisions_and_replay_bit_for_bit(tmp_path: Path) -> None:
+    summary, received = _run(tmp_path, seconds=25.0)
+    d = summary.to_json()
+    assert d["deviation_energy_normalized"] <= 0.02
+    assert d["components"] == 1
+    assert d["min_distance"] >= DIAMETER and d["collisions"] == 0
+    assert d["stop_confirmed"] and d["robots_stopped"] == [1, 2, 3, 4, 5, 6, 7]
+    assert _ends_stopped(received)
+    report = recontrol_loop(RunLog.open(tmp_path / "run.mcap"))
+    assert report.ticks == d["steps"] and report.identical, report
+
+
+@pytest.mark.slow
+def test_an_obstacle_keeps_every_robot_out_of_its_clearance(tmp_path: Path) -> None:
+    ob = (0.0, 0.0, 0.05)
+    sc = demo_scenario(obstacles=[ob], seed=1)
+    summary, _ = _run(tmp_path, seconds=20.0, scenario=sc)
+    run = RunLog.open(tmp_path / "run.mcap")
+    closest = np.inf
+    for _, _, msgs in run.ticks(topics=(schema.SCENE,)):
+        if schema.SCENE not in msgs:
+            continue  # the stop's tick
+        s = msgs[schema.SCENE][0]
+        clearance = s["obstacles"][0]["clearance"]
+        closest = min(closest, float(np.min(np.hypot(np.array(s["x"]) - ob[0], np.array(s["y"]) - ob[1]))))
+    assert closest >= clearance, (closest, clearance)
+    assert summary.stop_confirmed
+
+
+@pytest.mark.slow
+def test_faults_the_run_goes_on_the_affected_robots_stop_and_every_robot_ends_stopped(tmp_path: Path) -> None:
+    faults = (DemoFault("link", 2, at=3.0, seconds=2.0),    # robot id 3's link drops, comes back
+              DemoFault("occlude", 5, at=6.0, seconds=2.0),  # robot 5 hidden from both cameras
+              DemoFault("camera", 1, at=10.0))               # camera cam1 stops for good
+    summary, received = _run(tmp_path, seconds=14.0, faults=faults)
+    assert summary.stopped_by == "duration" and summary.ticks == 140
+    assert _ends_stopped(received) and summary.stop_confirmed
+    kinds = [(e["kind"], e["robot"]) for e in summary.events]
+    assert ("link", 3) in kinds and ("camera", None) in kinds and ("stale", 5) in kinds
+    # while robot 5 was unseen it was commanded to stop (wheels 0, 0) in the recording
+    run = RunLog.open(tmp_path / "run.mcap")
+    stopped_while_hidden = []
+    for _, t, msgs in run.ticks(topics=(schema.COMMANDS, schema.CONTROL_INPUTS)):
+        if 6.5 <= t < 8.0 and schema.COMMANDS in msgs:
+            c = msgs[schema.COMMANDS][0]
+            stopped_while_hidden.append(c["wheels"][c["ids"].index(5)] == [0, 0])
+    assert stopped_while_hidden and all(stopped_while_hidden)
+
+
+@pytest.mark.slow
+def test_real_time_demo_runs_and_stops_every_robot(tmp_path: Path) -> None:
+    summary, received = _run(tmp_path, seconds=4.0, clock=MonotonicClock(), record=False)
+    assert 25 <= summary.ticks <= 41
+    assert summary.stop_confirmed and _ends_stopped(received)
+    assert summary.latency_median is not None and summary.latency_median < 0.5
+
+
+def test_demo_cli_json(tmp_path: Path) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "flocklab", "demo", "--fast", "--seconds", "3", "--json",
+         "--record", str(tmp_path / "demo.mcap")],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=True)
+    data = json.loads(out.stdout)
+    for key in ("deviation_energy_normalized", "min_distance", "convergence_time", "latency_median",
+                "latency_p99", "deadline_misses", "recording"):
+        assert key in data
+    assert Path(data["recording"]).is_file() and Path(data["rrd"]).is_file()
