@@ -1,0 +1,137 @@
+"""``flocklab run``: the all-emulated example end to end, ``--check`` on the lab template, bad input.
+
+The emulated runs use ``--fast`` (a simulated clock: deterministic, independent of the machine's
+load); the emulators, ptys and driver threads are ended by the demo rig inside the command, also
+when it fails.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from flocklab.cli import main
+from flocklab.loop_record import recontrol_loop
+from recordings import schema
+from recordings.reader import RunLog
+
+ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = ROOT / "flocklab" / "experiments"
+
+
+def test_the_emulated_demo_runs_stops_every_robot_and_its_recording_reads_back(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    record = tmp_path / "run.mcap"
+    assert main(["run", "demo-7", "--fast", "--duration", "4", "--record", str(record), "--json"]) == 0
+    out, err = capsys.readouterr()
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["scenario"] == "demo-7" and summary["agents"] == 7 and summary["clock"] == "simulated"
+    assert summary["robots_stopped"] == [1, 2, 3, 4, 5, 6, 7] and summary["stop_confirmed"]
+    assert summary["collisions"] == 0 and summary["recording"] == str(record)
+    run = RunLog.open(record)
+    assert run.torn is None and run.tick_count >= summary["steps"]  # the stop closes one more tick
+    assert run.manifest["command"] == "run"
+    assert run.manifest["config"]["experiment"]["name"] == "demo-7"
+    stops = [p for topic, _, _, p in run.messages([schema.EVENTS]) if p.get("kind") == "stop"]
+    assert stops, "the end of the run is recorded as a stop event"
+    report = recontrol_loop(run)
+    assert report.identical, report
+
+
+def test_a_dry_run_sends_nothing_and_still_records_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    record = tmp_path / "dry.mcap"
+    assert main(["run", "demo-obstacle", "--fast", "--dry-run", "--duration", "2", "--record", str(record), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["dry_run"] and summary["stop_confirmed"]
+    commands = [p for _, _, _, p in RunLog.open(record).messages([schema.COMMANDS])]
+    assert commands and len(commands) == summary["steps"]
+
+
+def test_check_on_the_lab_template_reports_the_missing_ports(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", str(EXPERIMENTS / "lab-7.toml"), "--check", "--no-record"]) == 1
+    out, err = capsys.readouterr()
+    for k in range(7):
+        assert f"MISSING robot {k + 1}: /dev/rfcomm{k} does not exist" in out
+    assert "robots (7, on serial ports)" in out and "controller nsb: d 0.25 m, r 0.3 m" in out
+    assert err.count("\n") == 1 and "lab-7.toml" in err and "MISSING" in err
+
+
+def test_check_passes_when_every_port_exists(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / "exp"
+    shutil.copytree(EXPERIMENTS / "lab-7", folder / "lab-7")
+    (tmp_path / "configs").mkdir()
+    shutil.copy(ROOT / "flocklab" / "configs" / "markers-7.toml", tmp_path / "configs")
+    text = (EXPERIMENTS / "lab-7.toml").read_text()
+    ports = []
+    for k in range(7):
+        port = tmp_path / f"rfcomm{k}"
+        port.write_bytes(b"")
+        ports.append(port)
+        text = text.replace(f'"/dev/rfcomm{k}"', f'"{port}"')
+    text = text.replace("device = 0", f'device = "{tmp_path / "video0"}"').replace("device = 1", f'device = "{tmp_path / "video1"}"')
+    for name in ("video0", "video1"):
+        (tmp_path / name).write_bytes(b"")
+    (folder / "lab.toml").write_text(text)
+    assert main(["run", str(folder / "lab.toml"), "--check", "--record", str(tmp_path / "r.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "MISSING" not in out and out.rstrip().endswith("output folder is present")
+    assert f"recording: {tmp_path / 'r.mcap'}" in out
+
+
+@pytest.mark.parametrize(
+    ("edit", "named"),
+    [
+        (("port = \"/dev/rfcomm2\"", "port = \"/dev/rfcomm1\""), "robots[2].port"),
+        (("vision = 0.1 ", "vision = -1 "), "rates.vision"),
+        (("kind = \"nsb\"", "kind = \"olfati\""), "controller.kind"),
+    ],
+)
+def test_bad_files_exit_2_naming_file_and_field(edit: tuple[str, str], named: str, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    text = (EXPERIMENTS / "demo-7.toml").read_text()
+    if "rfcomm" in edit[0]:
+        text = (EXPERIMENTS / "lab-7.toml").read_text()
+        shutil.copytree(EXPERIMENTS / "lab-7", tmp_path / "lab-7")
+    assert edit[0] in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(edit[0], edit[1], 1))
+    assert main(["run", str(path), "--check"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml" in err and named in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["demo-7", "--duration", "-1"], "--duration"),
+        (["demo-7", "--duration", "nan"], "--duration"),
+        (["lab-7", "--fast", "--check"], "--fast"),
+        (["demo-7", "--record", "x.mcap", "--no-record"], "--record"),
+        (["demo-7", "--record", "/no/such/folder/x.mcap"], "--record"),
+        (["nope"], "nope"),
+    ],
+)
+def test_bad_options_exit_2_naming_the_option(argv: list[str], named: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", *argv]) == 2
+    err = capsys.readouterr().err
+    assert named in err and err.count("\n") == 1
+
+
+def test_robots_on_ports_that_do_not_exist_exit_1_naming_the_port(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A lab file whose cameras are a rendered dataset and whose robots are on absent ports."""
+
+    assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "7", "--frames", "3"]) == 0
+    capsys.readouterr()
+    text = "\n".join([
+        "[experiment]\nduration = 1.0",
+        "[[cameras]]\nname = \"cam0\"\nfile = \"ds\"", "[[cameras]]\nname = \"cam1\"\nfile = \"ds\"",
+        *[f"[[robots]]\nid = {k + 1}\nport = \"{tmp_path / f'absent{k}'}\"" for k in range(7)],
+    ])
+    (tmp_path / "lab.toml").write_text(text)
+    assert main(["run", str(tmp_path / "lab.toml"), "--no-record"]) == 1
+    err = capsys.readouterr().err
+    assert "absent0" in err and err.count("\n") == 1
