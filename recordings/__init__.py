@@ -17,7 +17,7 @@ poses through the controllers with :func:`recontrol` and frames through the trac
 ...         rec.end_tick(k, 0.1 * k)
 >>> run = RunLog.open(path)
 >>> run.version, [k for k, t, msgs in run.ticks()], run.torn
-((1, 0), [0, 1, 2], None)
+((1, 1), [0, 1, 2], None)
 """
 
 from recordings.errors import (
