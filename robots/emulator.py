@@ -387,8 +387,8 @@ class KheperaEmulator:
             self._discarding = True
 
     def _sleep_until(self, when: float) -> None:
-        delay = when - time.monotonic()
-        if delay > 0:
+        """Sleep until ``time.monotonic()`` reaches ``when`` (a timed wait may end early)."""
+        while (delay := when - time.monotonic()) > 0 and not self._stopping.is_set():
             self._stopping.wait(delay)
 
     def _handle(self, line: bytes) -> None:
@@ -401,9 +401,8 @@ class KheperaEmulator:
             return
         if response.delay > 0:
             self._stopping.wait(response.delay)
-        reply = self._responder.deliver(response.reply, faults)
-        if reply is not None:
-            self._send(reply)
+        for part in self._responder.deliver_parts(response.reply, faults):
+            self._send(part)
 
     def _reset_robot(self) -> None:
         self.firmware.reset()
@@ -416,10 +415,24 @@ class KheperaEmulator:
         self._send(b"".join(line.encode("ascii") + terminator for line in self.config.banner))
 
     def _send(self, data: bytes) -> None:
-        """Write to the host, after the wire time of everything sent before and of ``data``."""
+        """Write to the host; with wire time, byte by byte at the pace of the baud rate.
+
+        Each byte is written when its last bit would have left a real UART (after everything
+        sent before), so the host sees a line arrive piecewise, as on a real serial line. A
+        byte whose time has already passed (a loaded machine) goes out with the next one.
+        """
         byte_time = self.faults.byte_time_s
-        if byte_time > 0:
-            self._tx_free = max(time.monotonic(), self._tx_free) + len(data) * byte_time
-            self._sleep_until(self._tx_free)
-        if self._pty is not None:
-            self._pty.write(data)
+        if byte_time <= 0:
+            if self._pty is not None:
+                self._pty.write(data)
+            return
+        start = max(time.monotonic(), self._tx_free)
+        self._tx_free = start + len(data) * byte_time
+        sent = 0
+        while sent < len(data) and not self._stopping.is_set():
+            self._sleep_until(start + (sent + 1) * byte_time)
+            due = max(sent + 1, min(len(data), int((time.monotonic() - start) / byte_time)))
+            if self._pty is None:
+                return
+            self._pty.write(data[sent:due])
+            sent = due

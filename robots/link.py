@@ -297,7 +297,7 @@ class Link:
             if isinstance(result, Reply):
                 return result
             outcome, heard = result, heard or raw
-            if outcome is _Outcome.TIMEOUT:
+            if outcome in (_Outcome.TIMEOUT, _Outcome.JUNK):  # no answer before the deadline
                 self._counts["timeouts"] += 1
         tries = f"{attempts} attempt{'s' if attempts > 1 else ''}"
         if heard and not self._answered_ever:
@@ -314,7 +314,13 @@ class Link:
     def _attempt(
         self, transport: Transport, letter: str, frame: bytes, timeout: float
     ) -> tuple[Reply | _Outcome, bytes]:
-        """One write and the wait for its reply; returns the reply or why there was none."""
+        """One write and the wait for its reply; returns the reply or why there was none.
+
+        Junk lines (a reset banner, line noise) that arrive ahead of the reply are counted and
+        skipped: on a real line they come byte by byte before the reply, so the attempt keeps
+        reading until its deadline. ``Command not found`` and a malformed reply with the
+        command's letter are the robot's answer and end the attempt at once.
+        """
         expected = letter.lower()
         transport.discard_input()
         self._reader.clear()
@@ -322,12 +328,12 @@ class Link:
         transport.write(frame)
         deadline = start + timeout
         heard = bytearray()
+        outcome = _Outcome.TIMEOUT
         while True:
             data = transport.read_until(deadline)
             if not data:
-                return _Outcome.TIMEOUT, bytes(heard)
+                return outcome, bytes(heard)
             heard += data
-            failure: _Outcome | None = None
             for item in self._reader.feed(data):
                 if isinstance(item, Reply) and item.letter != expected:
                     self._counts["stale_replies"] += 1  # a late answer to an earlier command
@@ -337,17 +343,14 @@ class Link:
                     try:
                         reply = protocol.check_reply(letter, item)
                     except ProtocolError:
-                        failure = _Outcome.MALFORMED
-                        continue
+                        return _Outcome.MALFORMED, bytes(heard)  # this command's answer, corrupt
                     self._answered(time.monotonic() - start)
                     return reply, bytes(heard)
-                if isinstance(item, Junk):
-                    self._counts["junk_lines"] += 1
-                    failure = failure or _Outcome.JUNK
-                elif isinstance(item, NotFound):
-                    failure = _Outcome.NOT_FOUND
-            if failure is not None:
-                return failure, bytes(heard)
+                if isinstance(item, NotFound):
+                    return _Outcome.NOT_FOUND, bytes(heard)  # the robot's answer to this command
+                # junk (a banner, a noise line) is no answer: count it, keep waiting for the reply
+                self._counts["junk_lines"] += 1
+                outcome = _Outcome.JUNK
 
     def _resync(self, transport: Transport, timeout: float) -> None:
         """Bare terminator, flush, then a ``B`` probe whose reply (if any) is awaited."""

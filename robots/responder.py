@@ -60,7 +60,7 @@ class Response:
     """What the robot does with one line: its log entry, and the reply after ``delay`` seconds.
 
     ``reply`` is None when the robot says nothing (lost command, silent bad arguments, mute);
-    the reply is still subject to :meth:`Responder.deliver` once the delay has passed.
+    the reply is still subject to :meth:`Responder.deliver_parts` once the delay has passed.
     """
 
     received: Received
@@ -111,13 +111,15 @@ class Responder:
             delay += float(self._rng.uniform(0.0, faults.jitter_s))
         return Response(received, reply, delay)
 
-    def deliver(self, reply: bytes, faults: Faults) -> bytes | None:
-        """The bytes that go out for ``reply`` once its delay passed: None when it is lost."""
+    def deliver_parts(self, reply: bytes, faults: Faults) -> tuple[bytes, ...]:
+        """What goes out for ``reply``, in the order sent: a garbage burst (if the fault draws
+        one), then the reply; empty when the reply is lost. The emulator writes each part
+        separately, as a robot's noise reaches the line before its reply."""
         if self._chance(faults.drop_reply):
-            return None
+            return ()
         if self._chance(faults.garbage_before_reply):
-            return self.garbage(faults) + reply
-        return reply
+            return self.garbage(faults), reply
+        return (reply,)
 
     def garbage_interval(self, rate_hz: float) -> float:
         """Seconds until the next spontaneous garbage burst at mean rate ``rate_hz`` (Poisson)."""

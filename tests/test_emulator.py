@@ -455,10 +455,11 @@ def test_mute_robot_answers_nothing(host: Host, emu: KheperaEmulator) -> None:
 
 def test_wire_time_at_9600_baud(host: Host, emu: KheperaEmulator) -> None:
     emu.faults.baud = 9600
-    # D,48,-48\r + d\r\n = 12 bytes of 11 bits: at least 13.75 ms (a lower bound: safe under load)
-    assert host.round_trip("D", 48, -48) >= 12 * 11 / 9600
-    # N\r + n,...\r\n (8 values 0 here) = 2 + 19 bytes
-    assert host.round_trip("N") >= 21 * 11 / 9600
+    # D,48,-48\r + d\r = 11 bytes of 11 bits (a reply is complete at its CR; its LF follows):
+    # at least 12.6 ms (a lower bound: safe under load)
+    assert host.round_trip("D", 48, -48) >= 11 * 11 / 9600
+    # N\r + n,...\r (8 values 0 here) = 2 + 18 bytes
+    assert host.round_trip("N") >= 20 * 11 / 9600
     assert emu.faults.byte_time_s == pytest.approx(11 / 9600)
     emu.faults.baud = None
     assert emu.faults.byte_time_s == 0.0
@@ -671,3 +672,35 @@ def test_soak_every_fault_at_once_never_breaks_the_emulator() -> None:
                 clean.close()
         assert all(e.error is None for e in fleet)
         assert all(len(e.received) > 20 for e in fleet)
+
+
+def test_wire_time_delivers_bytes_at_the_baud_rate_noise_first(emu: KheperaEmulator) -> None:
+    # 9600 baud, 8N2: each byte leaves 11/9600 s after the previous one, so the host reads a noise
+    # line whole well before the reply that follows it is complete (never in one write)
+    emu.faults.baud = 9600
+    emu.faults.garbage_before_reply = 1.0
+    fd = os.open(emu.path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        while select.select([fd], [], [], 0.2)[0]:  # the start-up banner
+            os.read(fd, 4096)
+        os.write(fd, b"E\r")
+        arrivals: list[tuple[float, bytes]] = []
+        deadline = time.monotonic() + REPLY_TIMEOUT
+        while not b"".join(b for _, b in arrivals).endswith(b"e,0,0\r\n"):
+            assert time.monotonic() < deadline, arrivals
+            if select.select([fd], [], [], 0.5)[0]:
+                arrivals.append((time.monotonic(), os.read(fd, 4096)))
+    finally:
+        os.close(fd)
+    stream = b"".join(b for _, b in arrivals)
+    noise_end = stream.index(b"\r\n") + 2
+    assert stream[noise_end:] == b"e,0,0\r\n"
+    assert len(arrivals) > 3  # piecewise, not one write
+    received = 0
+    for t, chunk in arrivals:
+        received += len(chunk)
+        if received >= noise_end:
+            noise_at = t
+            break
+    # the reply's 7 bytes take 7.3 ms on the wire after the noise line (a lower bound: safe)
+    assert arrivals[-1][0] - noise_at >= 6 * 11 / 9600

@@ -369,9 +369,10 @@ def test_wire_time_at_9600_baud(emulator: KheperaEmulator) -> None:
     emulator.faults.baud = 9600
     with Khepera(emulator.path, FAST) as k:
         values = k.proximity()
-        # "N\r" out, "n,v0,...,v7\r\n" back, 11 bits a byte (8N2): the round trip cannot be
-        # shorter than that (the lower bound holds however loaded the machine is)
-        reply = b"n," + b",".join(str(v).encode() for v in values) + b"\r\n"
+        # "N\r" out, "n,v0,...,v7\r" back (the reply is complete at its CR; the LF follows),
+        # 11 bits a byte (8N2): the round trip cannot be shorter than that (the lower bound
+        # holds however loaded the machine is)
+        reply = b"n," + b",".join(str(v).encode() for v in values) + b"\r"
         assert k.stats().rtt_last >= (2 + len(reply)) * 11 / 9600
         assert k.stats().timeouts == 0
 
@@ -461,3 +462,47 @@ def test_serial_settings_errors_name_the_field(kwargs: dict[str, object], field:
 def test_errors_are_robot_errors() -> None:
     for cls in (NotAKhepera, PortError, ProtocolError, RobotTimeout, RobotConfigError):
         assert issubclass(cls, RobotError)
+
+
+def test_a_noise_line_ahead_of_every_reply_at_9600_baud_8n2(emulator: KheperaEmulator) -> None:
+    # bytes paced at 9600 baud 8N2: the noise line arrives whole, and separately, before the
+    # reply; the driver skips it (counted as junk) and waits for the reply within its deadline
+    emulator.faults.baud = 9600
+    emulator.faults.bits_per_byte = 11
+    emulator.faults.garbage_before_reply = 1.0
+    with Khepera(emulator.path, KheperaConfig(reply_timeout=0.3)) as k:
+        for speed in range(10):
+            k.set_wheel_speeds(speed, -speed)
+        stats = k.stats()
+    assert stats.replies == 10 and stats.failures == 0
+    assert stats.retries == 0 and stats.resyncs == 0
+    assert stats.junk_lines == 10
+    assert [r.args for r in emulator.received if r.letter == "D"] == [(s, -s) for s in range(10)]
+
+
+def test_junk_then_the_reply_from_a_hand_written_peer() -> None:
+    # a peer that answers every line with a banner line, a pause, then the reply
+    master, slave = os.openpty()
+    try:
+        import tty
+
+        tty.setraw(slave)
+        with Khepera(os.ttyname(slave), KheperaConfig(reply_timeout=0.5)) as k:
+            import threading
+
+            def peer() -> None:
+                line = b""
+                while not line.endswith(b"\r"):
+                    line += os.read(master, 64)
+                os.write(master, b"ROM of minirobot KHEPERA, version 5.02\r")
+                time.sleep(0.05)
+                os.write(master, b"b,5.02,5.01\r\n")
+
+            thread = threading.Thread(target=peer, daemon=True)
+            thread.start()
+            assert k.version() == ("5.02", "5.01")
+            thread.join(5.0)
+            assert k.stats().junk_lines == 1 and k.stats().retries == 0
+    finally:
+        os.close(master)
+        os.close(slave)

@@ -14,7 +14,7 @@ import pytest
 from flocklab.cli import main
 from conftest import Spawn
 from robots.emulator_fleet import EmulatorFleet
-from robots.emulator_config import EmulatorConfig
+from robots.emulator_config import EmulatorConfig, Faults
 from robots.khepera import Khepera
 from robots.model import KheperaModel
 
@@ -190,3 +190,14 @@ def test_emulate_bounded_run_with_wire_time() -> None:
     )
     assert done.returncode == 0, done.stderr
     assert len(done.stdout.split()) == 2
+
+
+def test_ping_through_a_noise_line_before_every_reply_at_9600_baud(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    faults = Faults(baud=9600, bits_per_byte=11, garbage_before_reply=1.0)
+    with EmulatorFleet(1, config=EmulatorConfig(seed=3), faults=faults) as fleet:
+        assert main(["robots", "ping", *fleet.paths, "--count", "5"]) == 0, capsys.readouterr()
+        assert fleet[0].error is None
+    out = capsys.readouterr().out.splitlines()
+    assert out[1].split()[:3] == [fleet.paths[0], "5.02", "5.01"]
