@@ -411,8 +411,7 @@ class KheperaEmulator:
         self._send_banner()
 
     def _send_banner(self) -> None:
-        terminator = self.config.reply_terminator
-        self._send(b"".join(line.encode("ascii") + terminator for line in self.config.banner))
+        self._send(self._responder.banner())
 
     def _send(self, data: bytes) -> None:
         """Write to the host; with wire time, byte by byte at the pace of the baud rate.

@@ -63,6 +63,10 @@ class EmulatorConfig:
     bad_arguments:
         Reply to a known letter with bad arguments: ``"not_found"`` (``Command not found``) or
         ``"silent"`` (no reply).
+    restart_command:
+        The line that reboots the robot as a reset does (the banner is its answer); some
+        clients send ``restart`` at start-up and wait for the banner. None: the firmware does
+        not know it and answers ``Command not found``.
     stop_on_link_loss:
         Stop the motors when the link is lost (a real Khepera does not).
     max_line:
@@ -90,6 +94,7 @@ class EmulatorConfig:
     analog: tuple[int, int, int, int, int, int] = (512, 512, 512, 512, 512, 512)
     ambient: int = 480
     bad_arguments: str = "not_found"
+    restart_command: str | None = "restart"
     stop_on_link_loss: bool = False
     max_line: int = 256
     link_dir: str | None = None
@@ -108,6 +113,13 @@ class EmulatorConfig:
             raise RobotConfigError(
                 f"bad_arguments: must be one of {', '.join(BAD_ARGUMENT_POLICIES)}, "
                 f"got {self.bad_arguments!r}"
+            )
+        restart = self.restart_command
+        if restart is not None and not (
+            isinstance(restart, str) and restart.isascii() and restart.isprintable() and restart
+        ):
+            raise RobotConfigError(
+                f"restart_command: must be printable ASCII text or None, got {restart!r}"
             )
         for name in ("accel_units_per_tick", "profile_acc_divisor", "pwm_full_scale_units"):
             value = getattr(self, name)

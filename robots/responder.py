@@ -94,7 +94,11 @@ class Responder:
         received = Received(time.monotonic(), line, command, applied)
         if not applied:
             return Response(received, None, 0.0)
-        if command is None:
+        restart = self.config.restart_command
+        if command is None and restart is not None and line == restart.encode("ascii"):
+            self.firmware.reset()
+            reply = self.banner()
+        elif command is None:
             known = bool(line) and chr(line[0]) in protocol.COMMANDS
             if known and self.config.bad_arguments == "silent":
                 return Response(received, None, 0.0)
@@ -120,6 +124,11 @@ class Responder:
         if self._chance(faults.garbage_before_reply):
             return self.garbage(faults), reply
         return (reply,)
+
+    def banner(self) -> bytes:
+        """The banner's lines, each with the reply terminator (start-up, reset, ``restart``)."""
+        terminator = self.config.reply_terminator
+        return b"".join(line.encode("ascii") + terminator for line in self.config.banner)
 
     def garbage_interval(self, rate_hz: float) -> float:
         """Seconds until the next spontaneous garbage burst at mean rate ``rate_hz`` (Poisson)."""

@@ -541,6 +541,8 @@ def test_fault_settings_are_validated(emu: KheperaEmulator) -> None:
         ("bios_version", "5,02"),
         ("profile", (200, 64, 20, 64)),
         ("banner", ("two\nlines",)),
+        ("restart_command", "re\rstart"),
+        ("restart_command", ""),
     ],
 )
 def test_config_is_validated(field: str, value: object) -> None:
@@ -704,3 +706,24 @@ def test_wire_time_delivers_bytes_at_the_baud_rate_noise_first(emu: KheperaEmula
             break
     # the reply's 7 bytes take 7.3 ms on the wire after the noise line (a lower bound: safe)
     assert arrivals[-1][0] - noise_at >= 6 * 11 / 9600
+
+
+def test_restart_reboots_and_answers_with_the_banner(host: Host, emu: KheperaEmulator) -> None:
+    host.ask("D", 20, 20)
+    assert eventually(lambda: emu.counters[0] > 100)
+    host.port.write(b"restart\r")
+    assert eventually(lambda: host.next_item(0.05) is None and len(host.junk) >= 2)
+    assert [j.raw.decode() for j in host.junk] == list(emu.config.banner)
+    assert emu.world.targets(emu.index) == (0.0, 0.0)
+    assert p.positions(host.ask("H")) == (0, 0)
+    assert emu.received[-2].raw == b"restart"
+
+
+def test_restart_unknown_to_the_firmware_is_not_found() -> None:
+    with KheperaEmulator(EmulatorConfig(restart_command=None)) as emu:
+        h = Host(emu.path)
+        try:
+            h.port.write(b"restart\r")
+            assert isinstance(h.next_item(), p.NotFound)
+        finally:
+            h.close()
