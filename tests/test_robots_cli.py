@@ -201,3 +201,39 @@ def test_ping_through_a_noise_line_before_every_reply_at_9600_baud(
         assert fleet[0].error is None
     out = capsys.readouterr().out.splitlines()
     assert out[1].split()[:3] == [fleet.paths[0], "5.02", "5.01"]
+
+
+@pytest.mark.parametrize(
+    ("v", "omega", "keep", "said"),
+    [
+        (100.0, 0.0, False, "shape (straight or on the spot) is kept"),
+        (0.05, 1e9, False, "curvature omega/v is NOT kept"),
+        (0.3, 3.0, True, "curvature omega/v 10 1/m is kept"),
+    ],
+)
+def test_drive_warns_when_the_request_is_clamped(
+    emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str],
+    v: float, omega: float, keep: bool, said: str,
+) -> None:
+    emu = emulators[0]
+    args = ["robots", "drive", emu.path, "--v", str(v), "--omega", str(omega), "--seconds", "0.08",
+            *(["--keep-curvature"] if keep else []), "--baud", "115200", *PATIENT]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and said in err
+    model = KheperaModel(saturation="scale" if keep else "clip")
+    left, right = model.wheel_commands(v, omega, feedback=False)[0][0].tolist()
+    assert f"--v {v:g} m/s --omega {omega:g} rad/s" in err
+    assert f"wheel speeds {left},{right}" in err
+    assert [r.args for r in emu.received if r.letter == "D"][0] == (left, right)
+    if keep:  # one factor on both: the wheels turn in the ratio the request asked for
+        sent_v, sent_omega = model.body_velocity([[left, right]])
+        assert sent_omega[0] / sent_v[0] == pytest.approx(omega / v, rel=0.05)
+
+
+def test_drive_within_the_limits_says_nothing(
+    emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["robots", "drive", emulators[0].path, "--seconds", "0.08", *PATIENT]
+    assert main(args) == 0
+    assert "warning" not in capsys.readouterr().err

@@ -23,6 +23,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from typing import TypeVar
 
 import numpy as np
@@ -34,6 +35,7 @@ from robots.emulator_config import Faults
 from robots.errors import RobotConfigError, RobotError
 from robots.fleet import Ticker
 from robots.khepera import Khepera, KheperaConfig
+from robots.model import KheperaModel
 from robots.safety import StopOnExit, StopReport, stop_robots
 from robots.transport import SerialSettings
 
@@ -76,6 +78,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     )
     drive.add_argument(
         "--period", type=float, default=0.08, help="command period, s (default 0.08, the paper's)"
+    )
+    drive.add_argument(
+        "--keep-curvature", action="store_true",
+        help="when --v or --omega exceeds the robot's limits, scale both by one factor so that "
+        "the path's curvature omega/v is kept (default: clip each, which bends the path)",
     )
     _add_link_options(drive)
     drive.set_defaults(handler=_drive)
@@ -191,6 +198,11 @@ def _drive(args: argparse.Namespace) -> int:
         if not math.isfinite(getattr(args, name)):
             raise CliError(f"--{name}: must be a finite number")
     config = _link_config(args)
+    if args.keep_curvature:
+        config = replace(config, model=replace(config.model, saturation="scale"))
+    warning = _clamp_warning(config.model, args.v, args.omega)
+    if warning:
+        print(f"flocklab robots drive: warning: {warning}", file=sys.stderr)
     ticks = max(1, math.ceil(args.seconds / args.period - 1e-9))  # no extra tick from float noise
     try:
         robot = Khepera(args.port, config)
@@ -214,6 +226,30 @@ def _drive(args: argparse.Namespace) -> int:
         f"(pulses/10 ms); travel left {left:.4f} m, right {right:.4f} m; stop confirmed"
     )
     return 0
+
+
+def _clamp_warning(model: KheperaModel, v: float, omega: float) -> str:
+    """What the robot model's saturation does to the request ``(v, omega)`` (m/s, rad/s), or an
+    empty string when the request is within the limits."""
+    v_sat, omega_sat = (float(x) for x in model.saturate(v, omega))
+    if v_sat == v and omega_sat == omega:
+        return ""
+    wheels, _ = model.wheel_commands(v, omega, feedback=False)
+    v_sent, omega_sent = (float(x[0]) for x in model.body_velocity(wheels))
+    message = (
+        f"--v {v:g} m/s --omega {omega:g} rad/s exceeds the robot's limits "
+        f"({model.v_max:g} m/s, {model.omega_max:.4g} rad/s): sending v {v_sent:.3f} m/s, "
+        f"omega {omega_sent:.3f} rad/s (wheel speeds {wheels[0, 0]},{wheels[0, 1]})"
+    )
+    if v == 0.0 or omega == 0.0:
+        return message + "; the path's shape (straight or on the spot) is kept"
+    if model.saturation == "scale":
+        return message + f"; the curvature omega/v {omega / v:.4g} 1/m is kept (to the wheel-speed grid)"
+    sent = f"{omega_sent / v_sent:.4g} 1/m" if v_sent else "a turn on the spot"
+    return (
+        message + f"; the curvature omega/v is NOT kept (asked {omega / v:.4g} 1/m, sent {sent}): "
+        "--keep-curvature scales both instead"
+    )
 
 
 def _with_stop(message: str, report: StopReport | None) -> str:
