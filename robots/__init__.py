@@ -24,6 +24,8 @@ _HOMES = {
     "Fleet": "robots.fleet",
     "FleetConfig": "robots.fleet",
     "Ticker": "robots.fleet",
+    "Guardian": "robots.guardian",
+    "GuardianConfig": "robots.guardian",
     "EmulatedWorld": "robots.world",
     "WorldConfig": "robots.world",
     "EmulatorConfig": "robots.emulator_config",

@@ -35,10 +35,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from robots.errors import RobotConfigError, RobotError
+from robots.guardian import Guardian, GuardianConfig
 from robots.khepera import Khepera, KheperaConfig
 from robots.safety import StopReport, Watchdog, stop_until
 
-__all__ = ["Fleet", "FleetConfig", "RobotHealth", "Ticker", "TickDelivery"]
+__all__ = ["Fleet", "FleetConfig", "GuardianConfig", "RobotHealth", "Ticker", "TickDelivery"]
 
 OK, DEGRADED, LOST = "ok", "degraded", "lost"
 
@@ -61,6 +62,10 @@ class FleetConfig:
         Seconds a :meth:`Fleet.halt` may take in all.
     history:
         Number of recent ticks whose :class:`TickDelivery` is kept.
+    guardian:
+        Start a guardian process with these settings, which stops every robot when this
+        process is killed, freezes or exits (:mod:`robots.guardian`); None for none (or start
+        one later with :meth:`Fleet.start_guardian`).
     """
 
     robot: KheperaConfig = field(default_factory=KheperaConfig)
@@ -69,6 +74,7 @@ class FleetConfig:
     lost_after: float = 1.0
     stop_timeout: float = 2.0
     history: int = 2000
+    guardian: GuardianConfig | None = None
 
     def __post_init__(self) -> None:
         for name in ("period", "watchdog_timeout", "lost_after", "stop_timeout"):
@@ -82,6 +88,10 @@ class FleetConfig:
             )
         if isinstance(self.history, bool) or not isinstance(self.history, int) or self.history < 1:
             raise RobotConfigError(f"history: must be a positive integer, got {self.history!r}")
+        if self.guardian is not None and not isinstance(self.guardian, GuardianConfig):
+            raise RobotConfigError(
+                f"guardian: must be a GuardianConfig or None, got {self.guardian!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -355,8 +365,49 @@ class Fleet:
         self._halting = False
         self._carry = np.zeros((len(robots), 2))  # m/s, per robot and wheel
         self._interruptions = [0] * len(robots)
+        self.guardian: Guardian | None = None
+        """The guardian process's handle, when one runs (:meth:`start_guardian`)."""
         for thread in self._threads:
             thread.start()
+        if self.config.guardian is not None:
+            try:
+                self.start_guardian(self.config.guardian)
+            except RobotError:
+                self.close()
+                raise
+
+    def start_guardian(self, config: GuardianConfig | None = None) -> Guardian:
+        """Start a guardian that stops every robot when this process dies or freezes.
+
+        The guardian inherits the robots' open ports; this process beats its heartbeat from a
+        thread and on every command tick (see :mod:`robots.guardian`). Once the guardian has
+        acted (or ended), :meth:`send` refuses further commands. Returns the running guardian
+        when there is one already.
+
+        Raises
+        ------
+        RobotConfigError
+            A port has no file descriptor (a pyserial URL such as ``socket://``) or is closed.
+        RobotError
+            The guardian process did not start.
+        """
+        if self.guardian is not None and self.guardian.alive:
+            return self.guardian
+        ports = []
+        for robot in self.robots:
+            fd = robot.fileno()
+            if fd is None:
+                raise RobotConfigError(
+                    f"guardian: {robot.port} has no open file descriptor (the guardian needs "
+                    "device paths, not URLs, and open ports)"
+                )
+            ports.append((fd, robot.port))
+        serial = self.config.robot.serial
+        self.guardian = Guardian.start(
+            ports, config, terminator=serial.terminator, baudrate=serial.baudrate,
+            bits_per_byte=serial.bits_per_byte,
+        )
+        return self.guardian
 
     def __len__(self) -> int:
         return len(self.robots)
@@ -410,6 +461,11 @@ class Fleet:
             )
         if self._halting:
             raise RobotError("the fleet was halted; no more commands")
+        if self.guardian is not None and not self.guardian.beat():
+            raise RobotError(
+                f"the fleet's guardian (pid {self.guardian.pid}) has ended: it stops the robots "
+                "when this process freezes, so no more commands"
+            )
         self._record_previous_tick()
         self._tick += 1
         self._sent_at = time.monotonic()
@@ -462,6 +518,8 @@ class Fleet:
             thread.join(self.config.stop_timeout)
         for robot in self.robots:
             robot.close()
+        if self.guardian is not None:
+            self.guardian.close()
         return report
 
     def __enter__(self) -> Fleet:

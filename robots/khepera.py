@@ -159,6 +159,10 @@ class Khepera:
         """Whether the port is open now (False after it vanished, until a reconnect)."""
         return self._link.connected
 
+    def fileno(self) -> int | None:
+        """The port's file descriptor while it is open, else None (see :mod:`robots.guardian`)."""
+        return self._link.fileno()
+
     def close(self) -> None:
         """Close the port (does not stop the robot: call :meth:`stop` first)."""
         self._link.close()

@@ -271,6 +271,11 @@ class Link:
         """Whether the port is open now (False after it vanished, until a reconnect)."""
         return self._transport is not None
 
+    def fileno(self) -> int | None:
+        """The port's file descriptor while it is open, else None (see :mod:`robots.guardian`)."""
+        transport = self._transport
+        return transport.fileno() if transport is not None else None
+
     def close(self) -> None:
         """Close the port (does not stop the robot: call :meth:`stop` first)."""
         with self._lock:

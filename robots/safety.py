@@ -13,8 +13,8 @@ that says which robots confirmed.
 - :class:`Watchdog` is the policy that stops a robot whose commands stop arriving; the fleet runs
   one per robot (:mod:`robots.fleet`).
 
-A process killed with SIGKILL, or frozen, cannot stop its robots: the Khepera II has no watchdog
-of its own.
+A process killed with SIGKILL, or frozen, cannot stop its robots (the Khepera II has no watchdog
+of its own): the fleet's guardian process does (:mod:`robots.guardian`, ``docs/safety.md``).
 """
 
 from __future__ import annotations

@@ -156,6 +156,16 @@ class Transport:
         except _OS_FAULTS as exc:
             raise self._fault("read failed", exc) from exc
 
+    def fileno(self) -> int | None:
+        """The open port's file descriptor, or None (a URL without one, or closed)."""
+        if self._serial is None:
+            return None
+        try:
+            fd = self._serial.fileno()
+        except (AttributeError, *_OS_FAULTS):
+            return None
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
     def discard_input(self) -> None:
         """Throw away every byte received and not yet read."""
         ser = self._require()
