@@ -122,6 +122,11 @@ class KheperaEmulator:
             self._dir = Path(self.config.link_dir)
             self._dir.mkdir(parents=True, exist_ok=True)
         self._pty = PtyLink(self._dir / self.config.name)
+        try:
+            self._pty.claim()
+        except EmulatorError:
+            self._pty = None
+            raise
         self._stopping.clear()
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_r, False)
@@ -145,7 +150,8 @@ class KheperaEmulator:
         if thread.is_alive():
             raise EmulatorError(f"{self.config.name}: emulator thread did not stop in {timeout} s")
         self._thread = None
-        self._close_pty()
+        if self._pty is not None:
+            self._pty.release()
         self._pty = None
         for fd in (self._wake_r, self._wake_w):
             os.close(fd)

@@ -237,3 +237,49 @@ def test_drive_within_the_limits_says_nothing(
     args = ["robots", "drive", emulators[0].path, "--seconds", "0.08", *PATIENT]
     assert main(args) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_emulate_replaces_the_stale_links_of_a_killed_emulator(spawn: Spawn, tmp_path: Path) -> None:
+    argv = [sys.executable, "-m", "flocklab", "robots", "emulate", "--count", "2",
+            "--link-dir", str(tmp_path)]
+    first = spawn(argv)
+    assert first.stdout is not None
+    paths = [first.stdout.readline().strip() for _ in range(2)]
+    os.killpg(first.pid, signal.SIGKILL)
+    first.communicate()
+    assert all(os.path.islink(p) for p in paths)  # left behind, pointing at freed pty numbers
+    # another program takes a pty: maybe the number a stale link points at
+    master, slave = os.openpty()
+    try:
+        second = spawn(argv)
+        assert second.stdout is not None
+        assert [second.stdout.readline().strip() for _ in range(2)] == paths
+        for path in paths:  # re-pointed at the new emulator's ptys, which answer
+            assert os.readlink(path) != os.ttyname(slave)
+        assert main(["robots", "ping", *paths, *PATIENT]) == 0
+        # while it runs, a third emulator on the same links is refused, naming the link
+        third = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+        assert third.returncode == 1 and "held by a running emulator" in third.stderr
+        assert paths[0] in third.stderr
+        second.send_signal(signal.SIGTERM)
+        second.communicate(timeout=30)
+        assert second.returncode == 0
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert not any(os.path.lexists(p) for p in paths)  # removed at a clean end
+
+
+def test_emulate_never_replaces_a_link_that_is_not_its_own(tmp_path: Path) -> None:
+    foreign = tmp_path / "khepera00"
+    foreign.symlink_to("/dev/null")
+    done = subprocess.run(
+        [sys.executable, "-m", "flocklab", "robots", "emulate", "--count", "2",
+         "--link-dir", str(tmp_path), "--seconds", "0.2"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert done.returncode == 1
+    one_error_line(done.stderr, str(foreign))
+    assert "not an emulator's link" in done.stderr
+    assert os.readlink(foreign) == "/dev/null"
+    assert not (tmp_path / "khepera01").exists()

@@ -105,6 +105,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         help="emulate the wire time of this baud rate (default: no wire-time emulation)",
     )
     emulate.add_argument(
+        "--link-dir", default=None, metavar="DIR",
+        help="publish the stable links khepera00, khepera01, ... in DIR, replacing stale ones a "
+        "killed emulator left (default: a new temporary directory)",
+    )
+    emulate.add_argument(
         "--seconds", type=float, default=None,
         help="stop after this many seconds (default: run until Ctrl-C or SIGTERM)",
     )
@@ -293,7 +298,7 @@ def _emulate(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     }
     try:
-        with EmulatorFleet(args.count, faults=faults) as emulators:
+        with EmulatorFleet(args.count, faults=faults, link_dir=args.link_dir) as emulators:
             for path in emulators.paths:
                 print(path)
             sys.stdout.flush()
