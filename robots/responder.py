@@ -60,7 +60,7 @@ class Response:
     """What the robot does with one line: its log entry, and the reply after ``delay`` seconds.
 
     ``reply`` is None when the robot says nothing (lost command, silent bad arguments, mute);
-    the reply is still subject to :meth:`Responder.deliver` once the delay has passed.
+    the reply is still subject to :meth:`Responder.deliver_parts` once the delay has passed.
     """
 
     received: Received
@@ -94,7 +94,11 @@ class Responder:
         received = Received(time.monotonic(), line, command, applied)
         if not applied:
             return Response(received, None, 0.0)
-        if command is None:
+        restart = self.config.restart_command
+        if command is None and restart is not None and line == restart.encode("ascii"):
+            self.firmware.reset()
+            reply = self.banner()
+        elif command is None:
             known = bool(line) and chr(line[0]) in protocol.COMMANDS
             if known and self.config.bad_arguments == "silent":
                 return Response(received, None, 0.0)
@@ -111,13 +115,20 @@ class Responder:
             delay += float(self._rng.uniform(0.0, faults.jitter_s))
         return Response(received, reply, delay)
 
-    def deliver(self, reply: bytes, faults: Faults) -> bytes | None:
-        """The bytes that go out for ``reply`` once its delay passed: None when it is lost."""
+    def deliver_parts(self, reply: bytes, faults: Faults) -> tuple[bytes, ...]:
+        """What goes out for ``reply``, in the order sent: a garbage burst (if the fault draws
+        one), then the reply; empty when the reply is lost. The emulator writes each part
+        separately, as a robot's noise reaches the line before its reply."""
         if self._chance(faults.drop_reply):
-            return None
+            return ()
         if self._chance(faults.garbage_before_reply):
-            return self.garbage(faults) + reply
-        return reply
+            return self.garbage(faults), reply
+        return (reply,)
+
+    def banner(self) -> bytes:
+        """The banner's lines, each with the reply terminator (start-up, reset, ``restart``)."""
+        terminator = self.config.reply_terminator
+        return b"".join(line.encode("ascii") + terminator for line in self.config.banner)
 
     def garbage_interval(self, rate_hz: float) -> float:
         """Seconds until the next spontaneous garbage burst at mean rate ``rate_hz`` (Poisson)."""

@@ -14,7 +14,7 @@ import pytest
 from flocklab.cli import main
 from conftest import Spawn
 from robots.emulator_fleet import EmulatorFleet
-from robots.emulator_config import EmulatorConfig
+from robots.emulator_config import EmulatorConfig, Faults
 from robots.khepera import Khepera
 from robots.model import KheperaModel
 
@@ -190,3 +190,96 @@ def test_emulate_bounded_run_with_wire_time() -> None:
     )
     assert done.returncode == 0, done.stderr
     assert len(done.stdout.split()) == 2
+
+
+def test_ping_through_a_noise_line_before_every_reply_at_9600_baud(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    faults = Faults(baud=9600, bits_per_byte=11, garbage_before_reply=1.0)
+    with EmulatorFleet(1, config=EmulatorConfig(seed=3), faults=faults) as fleet:
+        assert main(["robots", "ping", *fleet.paths, "--count", "5"]) == 0, capsys.readouterr()
+        assert fleet[0].error is None
+    out = capsys.readouterr().out.splitlines()
+    assert out[1].split()[:3] == [fleet.paths[0], "5.02", "5.01"]
+
+
+@pytest.mark.parametrize(
+    ("v", "omega", "keep", "said"),
+    [
+        (100.0, 0.0, False, "shape (straight or on the spot) is kept"),
+        (0.05, 1e9, False, "curvature omega/v is NOT kept"),
+        (0.3, 3.0, True, "curvature omega/v 10 1/m is kept"),
+    ],
+)
+def test_drive_warns_when_the_request_is_clamped(
+    emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str],
+    v: float, omega: float, keep: bool, said: str,
+) -> None:
+    emu = emulators[0]
+    args = ["robots", "drive", emu.path, "--v", str(v), "--omega", str(omega), "--seconds", "0.08",
+            *(["--keep-curvature"] if keep else []), "--baud", "115200", *PATIENT]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and said in err
+    model = KheperaModel(saturation="scale" if keep else "clip")
+    left, right = model.wheel_commands(v, omega, feedback=False)[0][0].tolist()
+    assert f"--v {v:g} m/s --omega {omega:g} rad/s" in err
+    assert f"wheel speeds {left},{right}" in err
+    assert [r.args for r in emu.received if r.letter == "D"][0] == (left, right)
+    if keep:  # one factor on both: the wheels turn in the ratio the request asked for
+        sent_v, sent_omega = model.body_velocity([[left, right]])
+        assert sent_omega[0] / sent_v[0] == pytest.approx(omega / v, rel=0.05)
+
+
+def test_drive_within_the_limits_says_nothing(
+    emulators: EmulatorFleet, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["robots", "drive", emulators[0].path, "--seconds", "0.08", *PATIENT]
+    assert main(args) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_emulate_replaces_the_stale_links_of_a_killed_emulator(spawn: Spawn, tmp_path: Path) -> None:
+    argv = [sys.executable, "-m", "flocklab", "robots", "emulate", "--count", "2",
+            "--link-dir", str(tmp_path)]
+    first = spawn(argv)
+    assert first.stdout is not None
+    paths = [first.stdout.readline().strip() for _ in range(2)]
+    os.killpg(first.pid, signal.SIGKILL)
+    first.communicate()
+    assert all(os.path.islink(p) for p in paths)  # left behind, pointing at freed pty numbers
+    # another program takes a pty: maybe the number a stale link points at
+    master, slave = os.openpty()
+    try:
+        second = spawn(argv)
+        assert second.stdout is not None
+        assert [second.stdout.readline().strip() for _ in range(2)] == paths
+        for path in paths:  # re-pointed at the new emulator's ptys, which answer
+            assert os.readlink(path) != os.ttyname(slave)
+        assert main(["robots", "ping", *paths, *PATIENT]) == 0
+        # while it runs, a third emulator on the same links is refused, naming the link
+        third = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+        assert third.returncode == 1 and "held by a running emulator" in third.stderr
+        assert paths[0] in third.stderr
+        second.send_signal(signal.SIGTERM)
+        second.communicate(timeout=30)
+        assert second.returncode == 0
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert not any(os.path.lexists(p) for p in paths)  # removed at a clean end
+
+
+def test_emulate_never_replaces_a_link_that_is_not_its_own(tmp_path: Path) -> None:
+    foreign = tmp_path / "khepera00"
+    foreign.symlink_to("/dev/null")
+    done = subprocess.run(
+        [sys.executable, "-m", "flocklab", "robots", "emulate", "--count", "2",
+         "--link-dir", str(tmp_path), "--seconds", "0.2"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert done.returncode == 1
+    one_error_line(done.stderr, str(foreign))
+    assert "not an emulator's link" in done.stderr
+    assert os.readlink(foreign) == "/dev/null"
+    assert not (tmp_path / "khepera01").exists()
