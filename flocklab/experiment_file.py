@@ -58,6 +58,7 @@ from flocklab.toml_fields import (
 )
 from robots.errors import RobotConfigError
 from robots.fleet import FleetConfig
+from robots.guardian import GuardianConfig
 from robots.link import KheperaConfig
 from robots.transport import SerialSettings
 from vision.errors import MarkerConfigError, VisionError
@@ -68,7 +69,7 @@ from vision.rig import synthetic_rig
 __all__ = ["builtin_experiments", "experiment_from_mapping", "load_experiment"]
 
 _TOP = {"experiment", "cameras", "markers", "robots", "start", "controller", "rendezvous", "obstacles",
-        "rates", "limits", "serial", "link", "recording", "viewer"}
+        "rates", "limits", "serial", "link", "guardian", "recording", "viewer"}
 _CAMERA = {"name", "device", "file", "synthetic", "calibration", "exposure", "white_balance",
            "exposure_s", "latency_s"}
 _TERMINATORS = {"CR": b"\r", "LF": b"\n", "CRLF": b"\r\n"}
@@ -162,7 +163,7 @@ def _build(data: Mapping[str, Any], path: Path) -> Experiment:
                                               "saturation": get(limits, "saturation", str, prefix="limits.")})
     if start.min_spacing < model.diameter_m:
         raise _fail("start.min_spacing", start.min_spacing, f"must be at least the robot diameter {model.diameter_m} m")
-    link, fleet = _link(data, model, rates)
+    link, fleet = _link(data, model, rates, guarded=kind == "port")
     if rates.stale_after < rates.vision:
         raise _fail("rates.stale_after", rates.stale_after, f"must be at least the vision period {rates.vision} s")
     return Experiment(
@@ -446,7 +447,20 @@ def _rates(values: Mapping[str, Any]) -> Rates:
     return Rates(**kw)
 
 
-def _link(data: Mapping[str, Any], model: Any, rates: Rates) -> tuple[KheperaConfig, FleetConfig]:
+def _guardian(values: Mapping[str, Any], guarded: bool) -> GuardianConfig | None:
+    """The guardian of robots on ports (on by default): a process that stops them when this one dies."""
+    if not get(values, "enabled", bool, guarded, prefix="guardian."):
+        return None
+    if not guarded:
+        raise _fail("guardian.enabled", True, "applies to robots on ports only (emulated robots stop with the run)")
+    settings = {k: v for k, v in values.items() if k != "enabled"}
+    try:
+        return GuardianConfig(**settings)
+    except RobotConfigError as exc:
+        raise ConfigError(f"[guardian] {exc}") from None
+
+
+def _link(data: Mapping[str, Any], model: Any, rates: Rates, *, guarded: bool) -> tuple[KheperaConfig, FleetConfig]:
     serial = dict(table(data, "serial", {f.name for f in dataclasses.fields(SerialSettings)}))
     if "terminator" in serial:
         name = serial["terminator"]
@@ -457,8 +471,10 @@ def _link(data: Mapping[str, Any], model: Any, rates: Rates) -> tuple[KheperaCon
     link = dict(table(data, "link", _LINK | _FLEET))
     fleet = {key: link.pop(key) for key in _FLEET if key in link}
     robot = wrap("link.", KheperaConfig, {**link, "serial": settings, "model": model})
+    names = {f.name for f in dataclasses.fields(GuardianConfig)} | {"enabled"}
+    guardian = _guardian(table(data, "guardian", names), guarded)
     try:
-        return robot, FleetConfig(robot=robot, period=rates.commands, **fleet)
+        return robot, FleetConfig(robot=robot, period=rates.commands, guardian=guardian, **fleet)
     except (RobotConfigError, TypeError) as exc:
         raise ConfigError(f"[link] {exc}") from None
 

@@ -97,6 +97,9 @@ BROKEN = [
     (("# [viewer]\n# spawn = true ", "[viewer]\nspawn = true\nserve = true\n# "), "viewer"),
     (("[[cameras]]\nname = \"cam0\"", "[[cameras]]\nname = \"cam0\"\nsynthetic = true"), "cameras[0]"),
     (("seed = 0", "seed = [0"), "TOML"),
+    (("silence = 0.25 ", "silence = 0.01 "), "guardian"),
+    (("enabled = true\nsilence", "enabled = 1\nsilence"), "guardian.enabled"),
+    (("silence = 0.25 ", "silense = 0.25 "), "guardian.silense"),
 ]
 
 
@@ -134,6 +137,8 @@ def test_the_copied_template_loads_and_anchors_paths_at_its_folder(lab_copy: Pat
         ("[[cameras]]\nsynthetic = true\n[[robots]]\nid = 1\nemulated = true\n[start]\nreach = 0.5\n", "start.reach"),
         ("[[cameras]]\ndevice = 0\ncalibration = \"c.yaml\"\n[[robots]]\nid = 1\nport = \"/dev/ttyS0\"\n",
          "cameras[0].calibration"),
+        ("[[cameras]]\nsynthetic = true\n[[robots]]\nid = 1\nemulated = true\n[guardian]\nenabled = true\n",
+         "guardian.enabled"),
     ],
 )
 def test_inconsistent_experiments_are_refused(text: str, field: str, tmp_path: Path) -> None:
@@ -183,3 +188,14 @@ def test_arbitrary_bytes_only_give_the_loader_s_error(blob: bytes, tmp_path_fact
     path.write_bytes(blob)
     with pytest.raises(ExperimentError):
         load_experiment(path)
+
+
+def test_robots_on_ports_get_a_guardian_by_default_and_emulated_ones_none(lab_copy: Path) -> None:
+    from robots.guardian import GuardianConfig
+
+    assert load_experiment(lab_copy).fleet.guardian == GuardianConfig(silence=0.25)
+    lab_copy.write_text(lab_copy.read_text().replace("enabled = true\nsilence", "enabled = false\nsilence", 1))
+    assert load_experiment(lab_copy).fleet.guardian is None
+    for name in builtin_experiments():
+        if name.startswith("demo"):
+            assert load_experiment(name).fleet.guardian is None, name

@@ -135,3 +135,91 @@ def test_robots_on_ports_that_do_not_exist_exit_1_naming_the_port(tmp_path: Path
     assert main(["run", str(tmp_path / "lab.toml"), "--no-record"]) == 1
     err = capsys.readouterr().err
     assert "absent0" in err and err.count("\n") == 1
+
+
+def _guardians() -> list[int]:
+    """Pids of this process's children that run ``robots.guardian``."""
+    import os
+
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == os.getpid() and b"robots.guardian" in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.mark.slow
+def test_a_lab_run_on_ports_drives_the_robots_and_ends_with_every_robot_stopped(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The real lab path: robots on serial ports (emulated Khepera IIs on ptys, as a lab's
+    /dev/rfcommN), cameras from recorded frames (a rendered dataset), the guardian on, real time."""
+    from robots.emulator import EmulatorConfig
+    from robots.emulator_fleet import EmulatorFleet
+
+    assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "3", "--frames", "40"]) == 0
+    capsys.readouterr()
+    with EmulatorFleet(3, config=EmulatorConfig(seed=1)) as robots:
+        text = "\n".join([
+            "[experiment]\nduration = 2.0",
+            "[[cameras]]\nname = \"cam0\"\nfile = \"ds\"", "[[cameras]]\nname = \"cam1\"\nfile = \"ds\"",
+            "[markers]\nbuiltin = true",
+            *[f"[[robots]]\nid = {k + 1}\nport = \"{path}\"" for k, path in enumerate(robots.paths)],
+            "[link]\nreply_timeout = 0.5\nwatchdog_timeout = 1.0",
+            "[guardian]\nsilence = 2.0\nheartbeat_period = 0.05",
+        ])
+        (tmp_path / "lab.toml").write_text(text)
+        record = tmp_path / "lab.mcap"
+        assert main(["run", str(tmp_path / "lab.toml"), "--record", str(record), "--json"]) == 0
+        summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert summary["steps"] > 0 and summary["command_ticks"] > 0 and summary["stop_confirmed"]
+        assert summary["stopped_by"] == "duration" and not summary["dry_run"]
+        assert not _guardians(), "the run's guardian outlived it"
+        for emulator in robots:
+            drives = [r.args for r in emulator.received if r.letter == "D"]
+            assert len(drives) > 5, emulator.path  # commanded all along
+            assert drives[-1] == (0, 0), (emulator.path, drives[-3:])  # and stopped at the end
+    run = RunLog.open(record)
+    assert run.torn is None and run.tick_count > 0
+    sent = [m for _, _, _, m in run.messages([schema.COMMANDS])]
+    assert sent and all(m["sent"] for m in sent)
+
+
+@pytest.mark.slow
+def test_a_killed_lab_run_leaves_no_robot_moving(tmp_path: Path, spawn) -> None:  # noqa: ANN001
+    """SIGKILL of ``flocklab run`` (nothing of it runs any more): its guardian stops every robot."""
+    import os
+    import signal
+    import sys
+    import time
+
+    from robots.emulator import EmulatorConfig
+    from robots.emulator_fleet import EmulatorFleet
+
+    assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "3", "--frames", "100"]) == 0
+    with EmulatorFleet(3, config=EmulatorConfig(seed=1)) as robots:
+        text = "\n".join([
+            "[experiment]\nduration = 60.0",
+            "[[cameras]]\nname = \"cam0\"\nfile = \"ds\"", "[[cameras]]\nname = \"cam1\"\nfile = \"ds\"",
+            "[markers]\nbuiltin = true",
+            *[f"[[robots]]\nid = {k + 1}\nport = \"{path}\"" for k, path in enumerate(robots.paths)],
+            "[link]\nreply_timeout = 0.5\nwatchdog_timeout = 5.0",  # the driver's own watchdog dies too
+        ])
+        (tmp_path / "lab.toml").write_text(text)
+        run = spawn([sys.executable, "-m", "flocklab", "run", str(tmp_path / "lab.toml"), "--no-record"])
+        moving = robots[0].wait_for(lambda r: r.letter == "D" and r.args != (0, 0), timeout=120)
+        assert moving is not None, run.stderr.read() if run.poll() is not None else "no robot was driven"
+        os.kill(run.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        run.wait(timeout=30)
+        for emulator in robots:
+            stop = emulator.wait_for(lambda r: r.letter == "D" and r.args == (0, 0) and r.t >= killed, timeout=10)
+            assert stop is not None, f"{emulator.path} was never stopped after the kill"
+            assert stop.t - killed < 2.0, (emulator.path, stop.t - killed)  # 0.5 s idle; margin for load
+            time.sleep(0.3)
+            assert [r.args for r in emulator.received if r.letter == "D"][-1] == (0, 0)
