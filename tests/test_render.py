@@ -318,7 +318,7 @@ def test_motion_kernel_is_normalised_and_centred() -> None:
 
 def test_realistic_preset_matches_the_brief() -> None:
     r = Degradations.realistic()
-    assert 2.0 <= r.noise_sigma <= 3.0 and r.blur_sigma_px == pytest.approx(0.7)
+    assert 2.0 <= r.noise_sigma <= 3.0 and r.blur_sigma_px == pytest.approx(0.8)
     assert r.gradient == pytest.approx(0.2) and r.vignetting > 0 and r.jpeg_quality == 90
     assert Degradations.from_dict(r.to_dict()) == r
     harsh = Degradations.harsh()

@@ -99,16 +99,30 @@ class Degradations:
 
     @classmethod
     def realistic(cls) -> Degradations:
-        """A lab webcam: 0.7 px blur, 2.5 DN noise, 20 % lighting gradient, 20 % vignetting,
+        """A lab webcam: 0.8 px blur, 2.5 DN noise, 20 % lighting gradient, 20 % vignetting,
         a 3 % white-balance drift and JPEG at quality 90 (with its 4:2:0 chroma)."""
         return cls(
-            blur_sigma_px=0.7,
+            blur_sigma_px=0.8,
             noise_sigma=2.5,
             gradient=0.2,
             gradient_angle_rad=0.5,
             vignetting=0.2,
             white_balance=(1.03, 1.0, 0.97),
             jpeg_quality=90,
+        )
+
+    @classmethod
+    def hard(cls) -> Degradations:
+        """A cheap webcam, badly set up: 1.5 px blur, 5 DN noise, JPEG at quality 75, a 10 %
+        white-balance tint (blue up, red down), 20 % lighting gradient and 20 % vignetting."""
+        return cls(
+            blur_sigma_px=1.5,
+            noise_sigma=5.0,
+            gradient=0.2,
+            gradient_angle_rad=0.5,
+            vignetting=0.2,
+            white_balance=(1.1, 1.0, 0.9),
+            jpeg_quality=75,
         )
 
     @classmethod

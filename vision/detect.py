@@ -8,11 +8,19 @@ results.
 The cost does not grow with the number of colours: there is one "any marker colour" mask, not one
 pass per colour.
 
+0. **Mask** (:func:`colour_mask`): a pixel is "marker coloured" when it is saturated and bright
+   enough to be any marker colour (the lowest thresholds of the colour classes, one ``inRange``).
+   A pixel whose 3x3 neighbourhood of marker-coloured pixels spans more than ``split_hue_deg`` of
+   hue is dropped: the two discs of a marker differ in colour (the default classes by 60
+   degrees), so they stay apart however narrow the gap between them is and whatever the top under
+   them (a dark top mixed into a disc's edge keeps its hue), while a disc whose hue is shifted by
+   a tint or blurred into its neighbour stays whole.
 1. **Find** (skipped when the caller gives target positions, e.g. the tracker's predictions): the
-   frame downscaled ``downscale`` times (area averaging), converted to HSV once, one ``inRange``
-   for "saturated and bright enough to be any marker colour" (the lowest thresholds of the colour
-   classes), one ``findContours``; bounding boxes of all contours at once (``reduceat``). Blobs
-   touching the image border are dropped (a disc cut by the border has a biased centroid).
+   frame downscaled ``downscale`` times (area averaging; 1, full resolution, keeps a 1 px gap
+   between the discs), converted to HSV once, masked, one ``findContours``; bounding boxes of all
+   contours at once (``reduceat``). Blobs touching the image border are dropped (a disc cut by the
+   border has a biased centroid). :func:`search_candidates` is a cheaper, coarser look (any blob
+   of marker colour on a frame downscaled several times) for blobs nothing explains.
 2. **Refine**: a ``patch_px`` square of the full-resolution frame around each candidate is
    gathered into one wide mosaic (a strided view, one copy), converted to HSV once and labelled once (``connectedComponents``).
    In each patch the component under the target (else the one nearest it) is kept, unless it
@@ -28,8 +36,9 @@ pass per colour.
    tolerance).
 
 Shape figures for the identification stage: ``roundness`` (square root of the ratio of the
-blob's second-moment eigenvalues: 1 for a disc seen head-on) and ``fill`` (area over the area of
-the ellipse with the same second moments: 1 for a filled disc, less for a ring or a ragged blob).
+blob's second-moment eigenvalues: 1 for a disc seen head-on) and ``fill`` (the weighted area over
+the area of the ellipse with the same weighted second moments: 1 for a filled disc, less for a
+ring or a ragged blob).
 """
 
 from __future__ import annotations
@@ -53,11 +62,16 @@ class DetectConfig:
     ----------
     sat_min, val_min:
         HSV saturation and value (0..1) a pixel needs to count as "some marker colour"; None
-        (the default) takes the lowest thresholds of the colour classes.
+        (the default) takes the lowest thresholds of the colour classes, the saturation's times
+        0.6 (a small disc blurred into a light top loses saturation at its edges, and a blob is
+        classified by its centre against the classes' own thresholds anyway).
     floor_chroma:
         Chroma (0..1 of 255) of the floor, subtracted from the weights of the centroid.
+    split_hue_deg:
+        Largest hue range (degrees) of a mask pixel's 3x3 neighbourhood (see step 0).
     downscale:
-        Downscaling factor of the find pass (1 = full resolution).
+        Downscaling factor of the find pass (1 = full resolution: needed where the gap between a
+        marker's discs is under about 2 px at full resolution).
     patch_px:
         Side of the refine patch: must hold the largest disc plus the targets' uncertainty.
     min_area_px, max_area_px:
@@ -67,6 +81,7 @@ class DetectConfig:
     sat_min: float | None = None
     val_min: float | None = None
     floor_chroma: float = 0.08
+    split_hue_deg: float = 16.0
     downscale: int = 2
     patch_px: int = 32
     min_area_px: float = 12.0
@@ -79,6 +94,8 @@ class DetectConfig:
                 continue
             if not 0 <= value < 1:
                 raise VisionError(f"detect config: {name} must lie in [0, 1), got {value!r}")
+        if not 0 < self.split_hue_deg < 180:
+            raise VisionError(f"detect config: split_hue_deg must lie in (0, 180), got {self.split_hue_deg!r}")
         if not isinstance(self.downscale, int) or self.downscale < 1:
             raise VisionError(f"detect config: downscale must be an integer >= 1, got {self.downscale!r}")
         if not isinstance(self.patch_px, int) or self.patch_px < 8:
@@ -96,7 +113,8 @@ class Blobs:
     uv:
         ``(N, 2)`` sub-pixel centroids (pixels, OpenCV's convention).
     area:
-        ``(N,)`` pixel counts of the blobs' masks.
+        ``(N,)`` chroma-weighted areas (pixels): the blob's summed centroid weights over the
+        weight at its centre, i.e. the area the disc covers, edge pixels by their coverage.
     colour:
         ``(N,) int64`` index into ``colour_names`` of each blob's colour class, -1 for none.
     hue_deg:
@@ -138,8 +156,13 @@ class Blobs:
 
 
 _KERNEL_3X3 = np.ones((3, 3), np.uint8)
+#: The mask's default saturation threshold over the lowest of the colour classes.
+_MASK_SAT_FACTOR = 0.6
+#: 8-bit hue turned by half a turn (90 units), so that red's hues lie together.
+_HUE_HALF_TURN = ((np.arange(256) + 90) % 180).astype(np.uint8)
 # Offsets (row, column) of a 5x5 window.
 _OFF5 = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij"), axis=-1).reshape(-1, 2)
+_OFF3 = np.stack(np.meshgrid(np.arange(-1, 2), np.arange(-1, 2), indexing="ij"), axis=-1).reshape(-1, 2)
 
 
 def _clamp(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -149,9 +172,32 @@ def _clamp(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 def _any_colour_low(config: DetectConfig, table: ColourTable) -> tuple[int, int, int]:
     """Lower HSV bound of the "any marker colour" mask (8-bit HSV)."""
-    sat = float(table.sat_min.min()) if config.sat_min is None else config.sat_min
+    sat = _MASK_SAT_FACTOR * float(table.sat_min.min()) if config.sat_min is None else config.sat_min
     val = float(table.val_min.min()) if config.val_min is None else config.val_min
     return (0, int(np.ceil(sat * 255)), int(np.ceil(val * 255)))
+
+
+def colour_mask(hsv: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
+    """``(H, W) uint8`` mask (255 = marker coloured) of an 8-bit HSV image (see step 0 above).
+
+    Parameters
+    ----------
+    hsv:
+        ``(H, W, 3)`` uint8 HSV (OpenCV's: hue 0..180).
+    table, config:
+        The colour classes and the detection settings (lowest saturation and value).
+    """
+    mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
+    unmasked = cv2.bitwise_not(mask)
+    hue = cv2.extractChannel(hsv, 0)
+    spread = None
+    for h in (hue, cv2.LUT(hue, _HUE_HALF_TURN)):  # the second sees red's hues without the wrap
+        top = cv2.dilate(cv2.bitwise_and(h, mask), _KERNEL_3X3)
+        bottom = cv2.erode(cv2.bitwise_or(h, unmasked), _KERNEL_3X3)
+        d = cv2.subtract(top, bottom)
+        spread = d if spread is None else cv2.min(spread, d)
+    assert spread is not None
+    return cv2.bitwise_and(mask, cv2.compare(spread, config.split_hue_deg / 2.0, cv2.CMP_LE))
 
 
 class ColourTable:
@@ -218,7 +264,7 @@ def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig)
     h, w = image.shape[:2]
     small = image if s == 1 else cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
     hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
-    mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
+    mask = colour_mask(hsv, table, config)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
         return np.empty((0, 2))
@@ -240,6 +286,33 @@ def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig)
     centre = (lo[keep] + hi[keep]) / 2.0
     # Centre of a downscaled pixel i covers full-resolution pixels s*i .. s*i + s - 1.
     return centre * s + (s - 1) / 2.0
+
+
+def search_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig, downscale: int) -> np.ndarray:
+    """Centres (full-resolution pixels) of the marker-coloured blobs of a coarsely downscaled frame.
+
+    A cheap look over the whole frame for blobs that nothing tracked explains (a robot lost or
+    new): the frame area-averaged ``downscale`` times, converted to HSV and thresholded at the
+    lowest saturation and value of the colour classes, ``connectedComponentsWithStats``. Blobs
+    touching the border of the downscaled frame are dropped. Merged discs and imprecise centres do
+    not matter here: a blob only says where to look closer.
+
+    Returns
+    -------
+    ``(K, 2)`` centroids of the blobs, full-resolution pixels.
+    """
+    s = int(downscale)
+    h, w = image.shape[:2]
+    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
+    hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+    mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
+    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, None, None, None, 8, cv2.CV_32S)
+    if n <= 1:
+        return np.empty((0, 2))
+    x, y, bw, bh = (stats[1:, i] for i in range(4))
+    sh, sw = mask.shape
+    inside = (x > 0) & (y > 0) & (x + bw < sw) & (y + bh < sh)
+    return centroids[1:][inside] * s + (s - 1) / 2.0
 
 
 def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig) -> Blobs:
@@ -275,7 +348,7 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     windows = sliding_window_view(image, (p, p), axis=(0, 1))
     mosaic = np.ascontiguousarray(windows[oy, ox].transpose(2, 0, 3, 1)).reshape(p, k * p, 3)
     hsv = cv2.cvtColor(mosaic, cv2.COLOR_BGR2HSV)
-    mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
+    mask = colour_mask(hsv, table, config)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
     n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_32S)
     if n <= 1:
@@ -317,11 +390,18 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8).astype(np.float32).reshape(p, k, p)
     # Sums over each patch's rows and columns (float32 is exact enough here: a relative 1e-7 of
     # a centroid is 1e-5 px), then the moments from them.
-    area = own.sum(axis=0, dtype=np.int32).sum(axis=1).astype(np.float64)
     grid32 = np.arange(p, dtype=np.float32)
     col_w = wgt.sum(axis=0).astype(np.float64)  # (patch, column)
     row_w = wgt.sum(axis=2).T.astype(np.float64)  # (patch, row)
     sw = col_w.sum(axis=1)
+    # The weight of the blob's centre (mean over 3x3 pixels at the weighted centroid) turns the
+    # summed weights into the area the disc covers, however far the mask reaches into the top
+    # around it (a dark top lets blends of disc and top pass, a light one does not).
+    safe = np.where(sw > 0, sw, 1.0)
+    cr = _clamp(np.rint((row_w * grid32.astype(np.float64)).sum(axis=1) / safe).astype(np.int64), 1, p - 2)
+    cc = _clamp(np.rint((col_w * grid32.astype(np.float64)).sum(axis=1) / safe).astype(np.int64), 1, p - 2)
+    peak = wgt[cr[:, None] + _OFF3[None, :, 0], ar[:, None], cc[:, None] + _OFF3[None, :, 1]].mean(axis=1)
+    area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
     ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
     sw = np.where(ok, sw, 1.0)
     grid = grid32.astype(np.float64)

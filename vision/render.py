@@ -53,6 +53,9 @@ from vision.truth import FrameTruth
 ROBOT_TOP_BGR: tuple[int, int, int] = (212, 214, 210)
 ROBOT_SIDE_BGR: tuple[int, int, int] = (42, 44, 46)
 
+#: A dark-grey plastic top (HSV value about 0.25), for robots whose discs lie on no light card.
+DARK_TOP_BGR: tuple[int, int, int] = (60, 62, 65)
+
 #: The table's surface and the lab floor around it (BGR), both low in saturation.
 TABLE_BGR: tuple[int, int, int] = (150, 158, 164)
 FLOOR_BGR: tuple[int, int, int] = (72, 74, 78)
@@ -388,3 +391,19 @@ def _hidden(camera: CameraModel, points: np.ndarray, scene: Scene, height: float
         closest = a + t[:, None] * ab
         hidden |= np.hypot(closest[:, 0] - d.xy[0], closest[:, 1] - d.xy[1]) <= d.radius_m
     return hidden
+
+
+def hard_clutter(markers: MarkerConfig, table: tuple[float, float] = (1.6, 1.0)) -> tuple[Distractor, ...]:
+    """Marker-coloured clutter on the floor: a red-ish cup and two loose discs of marker colours.
+
+    The cup (8 cm across, 10 cm tall) takes the first colour's paint, the loose discs (one the
+    size of a body disc, one of a heading disc) the second and third colours'; they lie near the
+    corners of ``table`` (metres, centred on the origin), where robots also drive.
+    """
+    paint = list(markers.paint.values())
+    hx, hy = table[0] / 2, table[1] / 2
+    return (
+        Distractor("cup", (-0.6 * hx, 0.5 * hy), 0.04, 0.10, paint[0]),
+        Distractor("disc", (0.55 * hx, -0.6 * hy), markers.body_diameter_m / 2, 0.0, paint[1 % len(paint)]),
+        Distractor("disc", (0.25 * hx, 0.7 * hy), markers.heading_diameter_m / 2, 0.0, paint[2 % len(paint)]),
+    )

@@ -5,11 +5,15 @@ One tick: for each camera that delivered a fresh frame, detect the colour blobs
 onto the marker plane (:mod:`vision.geometry`); then assign the markers to the robots' tracks,
 fuse the cameras (:mod:`vision.fusion`) and update the tracks (:mod:`vision.tracks`).
 
-Detection runs on the whole frame every ``full_frame_every`` ticks, whenever nothing is tracked
-yet or a track has no velocity estimate yet (just born); in between only patches around the
-predicted disc positions of the tracked robots are examined, and a camera falls back to its whole
-frame at once when a robot it saw at the previous tick is not found where it was predicted. New
-robots are therefore picked up within ``full_frame_every`` ticks. A camera that delivers no frame,
+Detection runs on the whole frame (at full resolution, so that a marker's two discs stay apart
+down to a 1 px gap) every ``full_frame_every`` ticks, whenever nothing is tracked yet or a track
+has no velocity estimate yet (just born); in between only patches around the predicted disc
+positions of the tracked robots are examined. A camera falls back to its whole frame at once when
+a robot it saw at the previous tick is not found where it was predicted, or when a cheap search
+of the frame downscaled ``search_downscale`` times (:func:`vision.detect.search_candidates`) finds
+a marker-coloured blob that nothing explains: not near a tracked robot's predicted discs, nor
+where the camera's last whole-frame pass found clutter (blobs in no marker: a cup, a loose disc).
+A robot lost or new is therefore found again at the first tick it is visible. A camera that delivers no frame,
 or only a stale one, is reported ``uncovered``: the other goes on, and the robots only it saw
 coast and are reported lost after the configured time.
 
@@ -27,7 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from calibration.camera import CameraModel
-from vision.detect import Blobs, ColourTable, DetectConfig, detect
+from vision.detect import Blobs, ColourTable, DetectConfig, detect, search_candidates
 from vision.errors import VisionError
 from vision.frames import Frame
 from vision.geometry import PlaneMap, poses_from_plane
@@ -58,6 +62,8 @@ class TrackerConfig:
         Run the whole-frame detection at least every this many ticks (1 = always).
     window_margin_px:
         Extra room (pixels) around a predicted disc in the windowed detection.
+    search_downscale:
+        Downscaling factor of the per-tick search for unexplained blobs (integer >= 1).
     detect, identify, tracking:
         Settings of the stages.
     """
@@ -67,6 +73,7 @@ class TrackerConfig:
     centroid_error_px: float = 0.05
     full_frame_every: int = 10
     window_margin_px: float = 12.0
+    search_downscale: int = 4
     detect: DetectConfig = field(default_factory=DetectConfig)
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
@@ -76,6 +83,10 @@ class TrackerConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise VisionError(f"tracker config: {name} must be positive, got {value!r}")
+        if not isinstance(self.search_downscale, int) or self.search_downscale < 1:
+            raise VisionError(
+                f"tracker config: search_downscale must be an integer >= 1, got {self.search_downscale!r}"
+            )
         if not isinstance(self.full_frame_every, int) or self.full_frame_every < 1:
             raise VisionError(
                 f"tracker config: full_frame_every must be an integer >= 1, got {self.full_frame_every!r}"
@@ -112,6 +123,14 @@ def _body_px(cameras: Sequence[CameraModel], markers: MarkerConfig) -> float:
     return markers.body_diameter_m / finest
 
 
+def _far_from(points: np.ndarray, known: np.ndarray, radius: float) -> np.ndarray:
+    """``(N,)`` bool: which of ``points`` (pixels) lie farther than ``radius`` from all ``known``."""
+    if points.shape[0] == 0 or known.shape[0] == 0:
+        return np.ones(points.shape[0], dtype=bool)
+    d2 = np.square(points[:, None, :] - known[None, :, :]).sum(axis=2)
+    return d2.min(axis=1) > radius * radius
+
+
 def _patch(disc_px: float, margin_px: float) -> int:
     """Odd patch side (pixels) holding a disc of ``disc_px`` plus ``margin_px`` on each side."""
     return max(int(np.ceil(disc_px + 2 * margin_px)) | 1, 9)
@@ -128,7 +147,8 @@ class Tracker:
         The marker configuration (robots, colours, disc sizes, height).
     config:
         Pipeline settings; defaults when None. The refine patch sizes are derived from the disc
-        size in pixels (the given ``detect.patch_px`` is replaced).
+        size in pixels (the given ``detect.patch_px`` is replaced), and the whole-frame pass runs
+        at full resolution (``detect.downscale`` is replaced by 1).
 
     Attributes
     ----------
@@ -155,7 +175,12 @@ class Tracker:
         body_px = _body_px(self.cameras, markers)
         # One patch size for every disc: a second, smaller mosaic for the heading discs costs
         # more in fixed overhead than its fewer pixels save (measured with bench/vision.py).
-        self.find_config = replace(cfg.detect, patch_px=_patch(body_px, 4.0))
+        self.find_config = replace(cfg.detect, patch_px=_patch(body_px, 4.0), downscale=1)
+        # A search blob within this distance (pixels) of a known disc or clutter is explained: a
+        # blob of a marker's two discs merged lies between their centres.
+        self._explained_px = max(
+            0.75 * markers.heading_offset_m / markers.body_diameter_m * body_px, 2.0 * cfg.search_downscale
+        )
         self.window_config = replace(cfg.detect, patch_px=_patch(body_px, cfg.window_margin_px))
         self.config = cfg
         self.table = ColourTable(markers.colours)
@@ -167,6 +192,7 @@ class Tracker:
         self._missing = [0] * n
         self._stale = [0] * n
         self._last_ts: list[float | None] = [None] * n
+        self._clutter: list[np.ndarray] = [np.empty((0, 2))] * n
         self._tick = 0
         self.last: tuple[CameraTick, ...] = ()
 
@@ -267,14 +293,18 @@ class Tracker:
         Returns the blobs, the markers and whether the whole frame was searched.
         """
         plane = self.planes[c]
+        search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale)
         if not full:
             targets, expected = self._predicted_pixels(c, frame.timestamp)
             blobs = detect(frame.image, self.table, self.window_config, targets=targets)
             found = self.identifier.identify(blobs, plane)
-            if np.isin(expected, found.ids).all():
+            known = np.concatenate([targets, blobs.uv, self._clutter[c]])
+            if np.isin(expected, found.ids).all() and not _far_from(search, known, self._explained_px).any():
                 return blobs, found, False
         blobs = detect(frame.image, self.table, self.find_config)
-        return blobs, self.identifier.identify(blobs, plane), True
+        found = self.identifier.identify(blobs, plane)
+        self._clutter[c] = search[_far_from(search, np.concatenate([found.body_uv, found.head_uv]), self._explained_px)]
+        return blobs, found, True
 
     def _measure(self, frame: Frame, found: Markers) -> Measurements:
         xy, theta, err = poses_from_plane(

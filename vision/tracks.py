@@ -44,7 +44,7 @@ class TrackingConfig:
         Motion-gate radius (m) around the constant-velocity prediction right after a sighting.
     max_speed_mps:
         Growth of the gate (m/s) with the time since the robot was last seen: covers a robot
-        changing its velocity between sightings (the Khepera saturates at 0.4 m/s).
+        changing its velocity between sightings, up to a full reversal at the Khepera's 0.4 m/s.
     merge_gate_m:
         Largest distance (m) between two cameras' markers of one robot that are fused; beyond it
         the marker nearer the prediction (or, for a new track, the more accurate one) is kept.
@@ -56,7 +56,7 @@ class TrackingConfig:
 
     lost_after_s: float = 0.2
     gate_m: float = 0.02
-    max_speed_mps: float = 0.5
+    max_speed_mps: float = 0.8
     merge_gate_m: float = 0.03
     velocity_gain: float = 0.6
     coast_error_mps: float = 0.1
