@@ -114,7 +114,8 @@ class Blobs:
         ``(N, 2)`` sub-pixel centroids (pixels, OpenCV's convention).
     area:
         ``(N,)`` chroma-weighted areas (pixels): the blob's summed centroid weights over the
-        weight at its centre, i.e. the area the disc covers, edge pixels by their coverage.
+        weight of its interior (its largest 3x3 mean weight), i.e. the area the disc covers, edge
+        pixels by their coverage.
     colour:
         ``(N,) int64`` index into ``colour_names`` of each blob's colour class, -1 for none.
     hue_deg:
@@ -394,13 +395,11 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     col_w = wgt.sum(axis=0).astype(np.float64)  # (patch, column)
     row_w = wgt.sum(axis=2).T.astype(np.float64)  # (patch, row)
     sw = col_w.sum(axis=1)
-    # The weight of the blob's centre (mean over 3x3 pixels at the weighted centroid) turns the
-    # summed weights into the area the disc covers, however far the mask reaches into the top
-    # around it (a dark top lets blends of disc and top pass, a light one does not).
-    safe = np.where(sw > 0, sw, 1.0)
-    cr = _clamp(np.rint((row_w * grid32.astype(np.float64)).sum(axis=1) / safe).astype(np.int64), 1, p - 2)
-    cc = _clamp(np.rint((col_w * grid32.astype(np.float64)).sum(axis=1) / safe).astype(np.int64), 1, p - 2)
-    peak = wgt[cr[:, None] + _OFF3[None, :, 0], ar[:, None], cc[:, None] + _OFF3[None, :, 1]].mean(axis=1)
+    # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
+    # weights into the area the disc covers, however far the mask reaches into the top around it
+    # (a dark top lets blends of disc and top pass, a light one does not).
+    box = cv2.blur(wgt.reshape(p, k * p), (3, 3)).reshape(p, k, p)
+    peak = np.where(own, box, 0.0).max(axis=2).max(axis=0).astype(np.float64)
     area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
     ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
     sw = np.where(ok, sw, 1.0)

@@ -47,7 +47,7 @@ class IdentifyConfig:
     """
 
     min_roundness: float = 0.6
-    fill_range: tuple[float, float] = (0.5, 1.3)
+    fill_range: tuple[float, float] = (0.6, 1.3)
     area_range: tuple[float, float] = (0.45, 1.8)
     distance_tolerance: float = 0.25
 
