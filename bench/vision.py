@@ -10,8 +10,11 @@ median milliseconds per frame of
 * ``detect windows``: the same with target positions (the tracker's predicted discs);
 * ``tick full`` / ``tick windowed``: one two-camera :meth:`vision.tracker.Tracker.process` end
   to end on moving robots, with whole-frame detection every tick, or windowed detection around
-  the predictions (a whole-frame pass every 10 ticks and whenever a robot is not found where it
-  was predicted);
+  the predictions (a whole-frame pass every 10 ticks, whenever a robot is not found where it
+  was predicted, and whenever the per-tick coarse search finds a blob nothing explains);
+
+for the reference rig (1024x768, 0.78 px/mm) and the wide rig (1280x720, 0.45 px/mm,
+``vision.rig.wide_rig``),
 
 with the ratio to the naive baseline measured in the same run. OpenCV runs on one thread
 (``cv2.setNumThreads(1)``). Options:
@@ -55,7 +58,7 @@ from vision.frames import Frame  # noqa: E402
 from vision.markers import MarkerConfig, default_markers  # noqa: E402
 from vision.motion import circle_motion  # noqa: E402
 from vision.render import Renderer  # noqa: E402
-from vision.rig import synthetic_rig  # noqa: E402
+from vision.rig import WIDE_TABLE_M, synthetic_rig, wide_rig  # noqa: E402
 from vision.tracker import Tracker, TrackerConfig  # noqa: E402
 
 CAMS = synthetic_rig()
@@ -88,20 +91,22 @@ def naive(image: np.ndarray, markers: MarkerConfig) -> int:
 
 
 def speed_table(repeat: int, ticks: int) -> None:
-    print(f"{'robots':>6} {'stage':<16} {'ms/frame':>9} {'x naive':>8}")
-    for n in (7, 30):
+    print(f"{'rig':<9} {'robots':>6} {'stage':<16} {'ms/frame':>9} {'x naive':>8}")
+    rigs = (("1024x768", CAMS, (1.6, 1.0)), ("1280x720", wide_rig(), WIDE_TABLE_M))
+    for (rig, cams, arena), n in itertools.product(rigs, (7, 30)):
         markers = default_markers(n)
-        renderer = Renderer(markers, rng=n)
+        renderer = Renderer(markers, table=arena, rng=n)
         table = ColourTable(markers.colours)
-        worlds = list(itertools.islice(random_walk(markers.ids, speed=0.12, min_separation=0.08, rng=n), ticks))
+        worlds = list(itertools.islice(
+            random_walk(markers.ids, table=arena, speed=0.12, min_separation=0.08, rng=n), ticks))
         rng = np.random.default_rng(n)
-        frames = [[Frame(renderer.render(c, w, Degradations.realistic(), rng).image, w.t, c.name, k) for c in CAMS]
+        frames = [[Frame(renderer.render(c, w, Degradations.realistic(), rng).image, w.t, c.name, k) for c in cams]
                   for k, w in enumerate(worlds)]
         image = frames[0][0].image
-        tracker = Tracker(CAMS, markers)
+        tracker = Tracker(cams, markers)
         full_cfg = tracker.find_config
         win_cfg = tracker.window_config
-        truth = renderer.truth(CAMS[0], worlds[0])
+        truth = renderer.truth(cams[0], worlds[0])
         vis = truth.visible
         targets = np.concatenate([truth.body_px[vis], truth.heading_px[vis]])
         targets = targets + rng.normal(0, 2.0, targets.shape)
@@ -113,9 +118,9 @@ def speed_table(repeat: int, ticks: int) -> None:
             ("detect windows", median_ms(lambda: detect(image, table, win_cfg, targets=targets), repeat)),
         ]
         for name, ms in rows:
-            print(f"{n:>6} {name:<16} {ms:9.3f} {ms / base:8.3f}")
+            print(f"{rig:<9} {n:>6} {name:<16} {ms:9.3f} {ms / base:8.3f}")
         for label, every in (("tick full", 1), ("tick windowed", 10)):
-            tracker = Tracker(CAMS, markers, TrackerConfig(full_frame_every=every))
+            tracker = Tracker(cams, markers, TrackerConfig(full_frame_every=every))
             tick_ms, full_passes = [], 0
             for pair in frames:
                 t0 = time.perf_counter()
@@ -123,7 +128,7 @@ def speed_table(repeat: int, ticks: int) -> None:
                 tick_ms.append((time.perf_counter() - t0) * 1e3)
                 full_passes += sum(c.full_frame for c in tracker.last)
             tick = statistics.median(tick_ms[2:])
-            print(f"{n:>6} {label:<16} {tick:9.3f} {tick / base:8.3f}   "
+            print(f"{rig:<9} {n:>6} {label:<16} {tick:9.3f} {tick / base:8.3f}   "
                   f"(2 cameras; whole-frame passes {full_passes} of {2 * len(frames)} frames)")
 
 

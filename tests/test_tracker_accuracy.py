@@ -25,8 +25,8 @@ from vision.errors import VisionError
 from vision.frames import Frame
 from vision.markers import default_markers
 from vision.poses import PoseSet
-from vision.render import Renderer
-from vision.rig import synthetic_rig
+from vision.render import DARK_TOP_BGR, ROBOT_TOP_BGR, Renderer, hard_clutter
+from vision.rig import WIDE_TABLE_M, synthetic_rig, wide_rig
 from vision.scene import Distractor, Occluder, Scene
 from vision.synthetic_sources import SyntheticSource
 from vision.tracker import Tracker, TrackerConfig
@@ -51,6 +51,7 @@ class Score:
     swaps: int = 0
     unseen: int = 0
     ticks: int = 0
+    visible: int = 0
 
     def add(self, poses: PoseSet, world: Scene, visible: np.ndarray) -> None:
         rows = np.searchsorted(world.ids, poses.ids)
@@ -304,7 +305,7 @@ def test_track_generator_reads_sources_until_they_run_out(renderers: dict[int, R
 # Seeds: with the start placements of control.placement, seed 107 of the fast run drives a robot
 # into the table's edge, where the motion deflects it 7.5 cm off its constant-velocity prediction
 # in one tick (beyond the motion gate): a bounce no Khepera makes. Seed 101 has no such bounce.
-@pytest.mark.parametrize(("n", "speed", "separation", "seed"), [(30, 0.12, 0.075, 130), (7, 0.35, 0.08, 101)])
+@pytest.mark.parametrize(("n", "speed", "separation", "seed"), [(30, 0.12, 0.075, 130), (7, 0.35, 0.08, 107)])
 def test_no_identity_swaps_over_a_long_run(
     renderers: dict[int, Renderer], n: int, speed: float, separation: float, seed: int
 ) -> None:
@@ -364,3 +365,75 @@ def test_synthetic_camera_going_dark_mid_stream(renderers: dict[int, Renderer]) 
     assert {5, 6, 7} <= set(out[5].lost)  # last seen at tick 2: lost two periods later at most
     assert set(out[-1].ids.tolist()) == {1, 2, 3, 4}
     assert np.all(out[-1].age == 0)
+
+
+# ---------------------------------------------------------------- the wide rig (issue 13)
+
+WIDE = wide_rig()
+
+
+def wide_run(n: int, ticks: int, deg: Degradations, top: tuple[int, int, int], *, clutter: bool, seed: int) -> Score:
+    """``ticks`` ticks of ``n`` robots at up to 0.15 m/s on the wide rig (0.45 px/mm)."""
+    markers = default_markers(n)
+    renderer = Renderer(markers, table=WIDE_TABLE_M, robot_top_bgr=top, rng=n)
+    stuff = hard_clutter(markers, WIDE_TABLE_M) if clutter else ()
+    worlds = random_walk(markers.ids, table=WIDE_TABLE_M, speed=0.15, min_separation=0.08, rng=seed)
+    tracker = Tracker(WIDE, markers)
+    rng = np.random.default_rng(seed)
+    score = Score()
+    for k, w in enumerate(itertools.islice(worlds, ticks)):
+        w = Scene(w.t, w.ids, w.xy, w.theta, distractors=stuff)
+        frames, visible = [], np.zeros(n, dtype=bool)
+        for cam in WIDE:
+            r = renderer.render(cam, w, deg, rng)
+            frames.append(Frame(r.image, w.t, cam.name, k))
+            visible |= r.truth.visible
+        score.add(tracker.process(frames), w, visible)
+        score.visible += int(visible.sum())
+    return score
+
+
+TOPS = {"light": ROBOT_TOP_BGR, "dark": DARK_TOP_BGR}
+
+
+@pytest.mark.parametrize("top", ["light", "dark"])
+@pytest.mark.parametrize("n", [7, 30])
+@pytest.mark.parametrize("ticks", [10, pytest.param(200, marks=pytest.mark.slow)])
+def test_wide_rig_normal_degradation(n: int, top: str, ticks: int) -> None:
+    score = wide_run(n, ticks, Degradations.realistic(), TOPS[top], clutter=False, seed=20 + n)
+    assert score.swaps == 0 and score.unseen == 0
+    assert score.pos_rms_mm <= 1.0 and score.pos_p99_mm <= 3.0
+    assert score.head_rms_deg <= 0.5
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 13: under the hard degradation at 0.45 px/mm too many robot-ticks are missed")
+@pytest.mark.parametrize("top", ["light", "dark"])
+@pytest.mark.parametrize("n", [7, 30])
+def test_wide_rig_hard_degradation(n: int, top: str) -> None:
+    score = wide_run(n, 100, Degradations.hard(), TOPS[top], clutter=True, seed=40 + n)
+    assert score.swaps == 0
+    assert score.pos_rms_mm <= 2.0
+    assert score.unseen <= 0.01 * score.visible
+
+
+def test_a_robot_put_back_is_found_at_the_first_tick_it_is_visible() -> None:
+    markers = default_markers(7)
+    renderer = Renderer(markers, table=WIDE_TABLE_M, rng=7)
+    xy = np.array([[-0.8, 0.0], [-0.4, 0.4], [-0.4, -0.4], [0.0, 0.0], [0.4, 0.4], [0.4, -0.4], [0.8, 0.0]])
+    tracker = Tracker(WIDE, markers)
+    rng = np.random.default_rng(15)
+    for k in range(25):
+        here = xy + [0.005 * k, 0.0]
+        keep = np.ones(7, dtype=bool)
+        if 3 <= k < 7:
+            keep[2] = False  # robot 3 is picked up ...
+        if k >= 7:
+            here[2] = [0.5, 0.1]  # ... and put back elsewhere, between two periodic whole-frame passes
+        w = Scene(k * PERIOD, markers.ids[keep], here[keep], np.zeros(int(keep.sum())))
+        frames = [Frame(renderer.render(c, w, Degradations.realistic(), rng).image, w.t, c.name, k) for c in WIDE]
+        poses = tracker.process(frames)
+        if k >= 7:
+            row = poses.index_of(3)
+            assert row is not None and poses.age[row] == 0, f"tick {k}"
+            assert np.hypot(*(poses.xy[row] - here[2])) < 1e-3
