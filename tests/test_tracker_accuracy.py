@@ -302,9 +302,8 @@ def test_track_generator_reads_sources_until_they_run_out(renderers: dict[int, R
 
 
 @pytest.mark.slow
-# Seeds: with the start placements of control.placement, seed 107 of the fast run drives a robot
-# into the table's edge, where the motion deflects it 7.5 cm off its constant-velocity prediction
-# in one tick (beyond the motion gate): a bounce no Khepera makes. Seed 101 has no such bounce.
+# Seed 107 of the fast run bounces a robot off the table's edge, 7.5 cm off its constant-velocity
+# prediction in one tick: the motion gate covers a full reversal, so it is measured at once.
 @pytest.mark.parametrize(("n", "speed", "separation", "seed"), [(30, 0.12, 0.075, 130), (7, 0.35, 0.08, 107)])
 def test_no_identity_swaps_over_a_long_run(
     renderers: dict[int, Renderer], n: int, speed: float, separation: float, seed: int
