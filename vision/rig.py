@@ -133,6 +133,7 @@ def wide_rig(*, height: float = 2.0, overlap: float = 0.3, names: tuple[str, str
     between a marker's discs 2 px), barrel distortion ``WIDE_DISTORTION``; each camera's image
     ``u`` runs along world ``-Y``, so the two views overlap by well over ``overlap``.
 
+    >>> from vision.rig import wide_rig
     >>> cams = wide_rig()
     >>> [c.image_size for c in cams]
     [(1280, 720), (1280, 720)]
