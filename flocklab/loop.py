@@ -14,6 +14,14 @@ One scheduler on a :mod:`flocklab.clock` clock runs two schedules on absolute de
 A tick released later than ``miss_tolerance`` after its deadline is a deadline miss; ticks whose
 deadline passed by more than a period are skipped (and counted), the schedule is not shifted.
 
+In real time the command tick runs in a thread of its own (:class:`_CommandTicker`), so a vision
+tick that takes longer than usual (a whole-frame search, rendering in the demo) does not delay the
+robots' commands: the vision tick publishes the newest wheel speeds in an :class:`_Outbox` and the
+ticker sends whatever is there at each deadline. OpenCV and numpy release the interpreter lock, and
+the interpreter's switch interval is shortened during the run so that Python work of the vision
+tick hands over to the waking ticker within a millisecond. On the simulated clock both schedules
+run in turn in one thread, deterministically.
+
 Supervision: a camera that fails (returns None or raises) is reported and the run goes on; its
 robots' poses go stale and they stop. A robot whose link is lost is reported (an event) and the
 others go on. Ctrl-C, SIGTERM, SIGHUP, the end of the run and any exception stop every robot with
@@ -26,6 +34,7 @@ Frames and units: world frame, metres, radians; times in seconds on the run cloc
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -310,6 +319,63 @@ class _Schedule:
             self.skipped += 1
 
 
+class _Outbox:
+    """The newest wheel speeds and what the stop rule needs, handed from the vision tick (which
+    publishes them) to the command tick (which sends them); safe across threads."""
+
+    def __init__(self, n: int, stale_after: float) -> None:
+        self._lock = threading.Lock()
+        self._stale_after = stale_after
+        self._wheels = np.zeros((n, 2), dtype=np.int64)
+        self._controlled = np.zeros(n, dtype=bool)
+        self._seen_at = np.full(n, -math.inf)  # run-clock time each robot was last seen, s
+        self._commands_from = math.nan  # time of the poses the current wheels come from
+        self._pending = False
+        self.send_ages: list[float] = []
+
+    def publish(self, wheels: np.ndarray, controlled: np.ndarray, seen_at: np.ndarray,
+                commands_from: float | None) -> None:
+        """New wheel speeds (speed units), who is controlled, when each robot was last seen (s), and
+        the time of the poses they come from (``None``: no camera delivered, the age is unknown)."""
+        with self._lock:
+            self._wheels, self._controlled, self._seen_at = wheels.copy(), controlled.copy(), seen_at.copy()
+            if commands_from is not None:
+                self._commands_from, self._pending = commands_from, True
+
+    def take(self, now: float) -> np.ndarray:
+        """The wheel speeds to send at ``now``: ``D,0,0`` to a robot stale or not controlled."""
+        with self._lock:
+            stale = (now - self._seen_at) > self._stale_after
+            if self._pending and math.isfinite(self._commands_from):
+                self.send_ages.append(now - self._commands_from)
+                self._pending = False
+            return np.where((self._controlled & ~stale)[:, None], self._wheels, 0)
+
+
+class _CommandTicker(threading.Thread):
+    """The command schedule in a thread of its own (real time): every deadline, the outbox's wheel
+    speeds go to the link. An error ends the ticker and is kept for the loop to raise."""
+
+    def __init__(self, schedule: _Schedule, outbox: _Outbox, link: RobotLink, clock: Clock, *,
+                 end: float, dry_run: bool, stop: threading.Event) -> None:
+        super().__init__(name="flocklab-command-ticker", daemon=True)
+        self.schedule, self.outbox, self.link, self.clock = schedule, outbox, link, clock
+        self.end, self.dry_run, self.stop, self.error = end, dry_run, stop, None
+        self.failed = threading.Event()
+
+    def run(self) -> None:
+        try:
+            while self.schedule.due < self.end and self.clock.sleep_until(self.schedule.due, self.stop):
+                now = self.clock.now()
+                self.schedule.release(now)
+                send = self.outbox.take(now)
+                if not self.dry_run:
+                    self.link.send_wheel_speeds(send)
+        except BaseException as exc:  # raised again by the loop, after every robot is stopped
+            self.error = exc
+            self.failed.set()
+
+
 def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
              stop_event: threading.Event | None = None,
              status: Callable[[dict[str, Any]], None] | None = None) -> LoopSummary:
@@ -353,13 +419,14 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     held_xy = np.full((n, 2), np.nan)
     held_theta = np.zeros(n)
     carry = np.zeros((n, 2))
-    wheels = np.zeros((n, 2), dtype=np.int64)
     controlled = np.zeros(n, dtype=bool)
     was_controlled = np.zeros(n, dtype=bool)
-    commands_from = math.nan  # time of the poses the current wheels come from
-    first_send_pending = False
+    outbox = _Outbox(n, settings.stale_after)
     latencies: list[float] = []
-    send_ages: list[float] = []
+    ticker_stop = threading.Event()
+    ticker = None if clock.simulated else _CommandTicker(command, outbox, parts.link, clock, end=end,
+                                                         dry_run=settings.dry_run, stop=ticker_stop)
+    switch_interval = sys.getswitchinterval()
     conv = flock_metrics.ConvergenceTracker(settings.convergence_threshold)
     connected = flock_metrics.ConvergenceTracker(1.5)
     closest, collisions = math.inf, 0
@@ -376,24 +443,25 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
 
     try:
         with stop_on_signals(stop) as received:
+            if ticker is not None:
+                sys.setswitchinterval(0.001)
+                ticker.start()
             while True:
-                due = min(vision.due, command.due)
+                due = vision.due if ticker is not None else min(vision.due, command.due)
                 if due >= end:
                     break
                 if not clock.sleep_until(due, stop):
                     stopped_by = "signal" if received else "stop"
                     break
+                if ticker is not None and ticker.failed.is_set():
+                    raise ticker.error  # type: ignore[misc]
                 now = clock.now()
-                if command.due <= vision.due:
+                if ticker is None and command.due <= vision.due:
                     command.release(now)
-                    stale = (now - seen_at) > settings.stale_after
-                    send = np.where((controlled & ~stale)[:, None], wheels, 0)
-                    if first_send_pending and math.isfinite(commands_from):
-                        send_ages.append(now - commands_from)
-                        first_send_pending = False
+                    send = outbox.take(now)
                     if not settings.dry_run:
                         k = parts.link.send_wheel_speeds(send)
-                        if clock.simulated and hasattr(parts.link, "wait_done"):
+                        if hasattr(parts.link, "wait_done"):
                             parts.link.wait_done(k, settings.deliver_timeout)
                     continue
                 vision.release(now)
@@ -426,13 +494,12 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                         active[m] = True
                 inp = ControlInput(float(poses.t), ids[known], xy, theta, active)
                 step = control.step(inp, carry)
-                carry, wheels, controlled = step.carry, step.wheels, step.controlled
+                carry, controlled = step.carry, step.controlled
                 ready = clock.now()
                 latency = ready - poses.t if delivered else None
+                outbox.publish(step.wheels, controlled, seen_at, float(poses.t) if delivered else None)
                 if latency is not None:
                     latencies.append(latency)
-                    commands_from = float(poses.t)
-                    first_send_pending = True
                 health = parts.link.health()
                 states = _link_states(health)
                 evs += links.update(health, settled=now - t0 >= settings.link_grace)
@@ -482,6 +549,10 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
         error = exc
         stopped_by = f"error: {type(exc).__name__}: {exc}"
     finally:
+        ticker_stop.set()
+        if ticker is not None and ticker.is_alive():
+            ticker.join()  # the ticker's last command goes out before the stop
+        sys.setswitchinterval(switch_interval)
         try:
             report = parts.link.halt()
         except Exception as exc:  # the report below says the stop failed
@@ -499,7 +570,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     if error is not None:
         raise error
     med, p99, mx = _quantiles(latencies)
-    amed, ap99, _ = _quantiles(send_ages)
+    amed, ap99, _ = _quantiles(outbox.send_ages)
     stopped = [int(ids[k]) for k in range(n) if len(report.confirmed) == n and report.confirmed[k]]
     return LoopSummary(
         name=settings.name, agents=n, seed=settings.seed, d=settings.d, r=settings.r,
