@@ -88,6 +88,8 @@ class ControlStep:
         ``(n,)`` bool: robot controlled this tick.
     tasks, targets:
         ``(k, 2)`` task codes and other parties of the known robots (``ControlInput`` rows).
+    task_velocities:
+        ``(k, 2, 2)`` each of those tasks' own CLIK velocity (eq. 8), m/s, world frame.
     """
 
     velocity: np.ndarray
@@ -97,6 +99,7 @@ class ControlStep:
     controlled: np.ndarray
     tasks: np.ndarray
     targets: np.ndarray
+    task_velocities: np.ndarray
 
 
 class LocalControl:
@@ -139,6 +142,7 @@ class LocalControl:
         k = len(inp.ids)
         tasks = np.full((k, 2), int(TaskKind.NONE), dtype=np.int8)
         targets = np.full((k, 2), -1, dtype=np.int32)
+        own = np.zeros((k, 2, 2))
         rows, known_rows, u = [], [], []
         for j in range(k):
             rid = int(inp.ids[j])
@@ -146,7 +150,7 @@ class LocalControl:
                 continue
             view = sense(j, inp.xy, inp.t, self.rendezvous, self.obstacles, self.params.r)
             out = self.controllers[rid].command(view)
-            tasks[j], targets[j] = out.tasks, out.targets
+            tasks[j], targets[j], own[j] = out.tasks, out.targets, out.task_velocities
             rows.append(self._row[rid])
             known_rows.append(j)
             u.append(out.velocity)
@@ -158,4 +162,4 @@ class LocalControl:
             wheels[r] = np.asarray(w, dtype=np.int64)
         controlled = np.zeros(n, dtype=bool)
         controlled[rows] = True
-        return ControlStep(velocity, command, wheels, new_carry, controlled, tasks, targets)
+        return ControlStep(velocity, command, wheels, new_carry, controlled, tasks, targets, own)

@@ -21,9 +21,10 @@ from flocklab.loop import run_loop
 from flocklab.loop_record import LoopRecording, loop_manifest, recontrol_loop
 from recordings import schema
 from recordings.reader import RunLog
+from robots.model import KheperaModel
 
 ROOT = Path(__file__).resolve().parents[1]
-DIAMETER = 0.07
+DIAMETER = KheperaModel().diameter_m
 
 
 def _run(tmp_path: Path, *, seconds: float, faults=(), scenario=None, clock=None, record: bool = True):
@@ -50,8 +51,12 @@ def test_seven_robots_reach_a_lattice_without_collisions_and_replay_bit_for_bit(
     assert d["min_distance"] >= DIAMETER and d["collisions"] == 0
     assert d["stop_confirmed"] and d["robots_stopped"] == [1, 2, 3, 4, 5, 6, 7]
     assert _ends_stopped(received)
-    report = recontrol_loop(RunLog.open(tmp_path / "run.mcap"))
+    run = RunLog.open(tmp_path / "run.mcap")
+    report = recontrol_loop(run)
     assert report.ticks == d["steps"] and report.identical, report
+    tasks = [m for _, _, _, m in run.messages([schema.TASKS])]
+    assert all(len(v) == len(t) for m in tasks for v, t in zip(m["velocities"], m["tasks"], strict=True))
+    assert any(m["velocities"][k] for m in tasks for k in range(len(m["ids"])))  # tasks with their velocities
 
 
 @pytest.mark.slow
