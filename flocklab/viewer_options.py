@@ -7,10 +7,16 @@ They follow rerun's own convention (``rr.script_add_args``); ``--serve`` binds 1
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from flocklab.cli import CliError
 from recordings.rerun_sinks import DEFAULT_PORT, ViewerTarget
+
+if TYPE_CHECKING:
+    from recordings.rerun_live import LiveRerunLog
 
 
 def add_viewer_options(parser: argparse.ArgumentParser) -> None:
@@ -40,3 +46,20 @@ def viewer_target(args: argparse.Namespace, *, overwrite: bool = False) -> Viewe
             raise CliError(f"--save: folder {args.save.parent} does not exist")
     return ViewerTarget(save=args.save, spawn=args.spawn, serve=args.serve, host=args.serve_host,
                         port=args.port, overwrite=overwrite)
+
+
+def live_view(target: ViewerTarget, *, who: str, cameras: Sequence[str], robot_ids: Sequence[int],
+              bounds: Sequence[float] | None, heading_m: float, robot_radius_m: float) -> LiveRerunLog:
+    """A live rerun view of a running loop (poses every vision tick); a viewer that goes away is
+    reported once and the run goes on. ``who`` names the command in messages."""
+    from recordings.errors import RecordingError
+    from recordings.rerun_live import LiveRerunLog
+
+    try:
+        log = LiveRerunLog(target, cameras=list(cameras), robot_ids=list(robot_ids), bounds=bounds,
+                           heading_m=heading_m, robot_radius_m=robot_radius_m)
+    except RecordingError as exc:
+        raise CliError(f"viewer: {exc}", 1) from None
+    if target.url is not None:
+        print(f"{who}: streaming to {target.describe()}", file=sys.stderr)
+    return log

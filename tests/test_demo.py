@@ -114,3 +114,18 @@ def test_demo_cli_json(tmp_path: Path) -> None:
                 "latency_p99", "deadline_misses", "recording"):
         assert key in data
     assert Path(data["recording"]).is_file() and Path(data["rrd"]).is_file()
+
+
+def test_demo_streams_to_a_live_viewer_on_this_machine_only(tmp_path: Path) -> None:
+    """``--serve``: a rerun server for the run's live view, bound to 127.0.0.1; the run ends by itself."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = int(s.getsockname()[1])
+    out = subprocess.run(
+        [sys.executable, "-m", "flocklab", "demo", "--fast", "--seconds", "2", "--json", "--serve", "--port", str(port),
+         "--record", str(tmp_path / "demo.mcap")],
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=True)
+    assert f"rerun+http://127.0.0.1:{port}/proxy" in out.stderr
+    assert json.loads(out.stdout)["stop_confirmed"]

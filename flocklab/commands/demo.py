@@ -19,7 +19,9 @@ from flocklab.loop import LoopSummary, run_loop
 from flocklab.loop_record import LoopRecording, loop_manifest
 from flocklab.recording import calibration_texts
 from flocklab.scenes import table_bounds
+from flocklab.viewer_options import live_view, viewer_target
 from recordings.errors import RecordingError, RunExistsError
+from recordings.rerun_sinks import DEFAULT_PORT
 from vision.marker_files import default_markers_dict
 
 
@@ -45,7 +47,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace an existing run log or .rrd")
     parser.add_argument("--rrd", type=Path, metavar="RUN.rrd", help="the rerun file (default: beside the run log)")
     parser.add_argument("--json", action="store_true", help="print one JSON object at the end")
-    parser.set_defaults(handler=run)
+    live = parser.add_argument_group("live rerun viewer (the .rrd is written at the end in any case)")
+    one = live.add_mutually_exclusive_group()
+    one.add_argument("--spawn", action="store_true", help="start a rerun viewer on this machine and stream the run to it")
+    one.add_argument("--serve", action="store_true",
+                     help="host a rerun gRPC server; connect with 'rerun --connect URL' (the URL is printed)")
+    live.add_argument("--serve-host", default="127.0.0.1", metavar="HOST",
+                      help="address --serve binds (default 127.0.0.1, this machine only)")
+    live.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"TCP port of --spawn and --serve (default {DEFAULT_PORT})")
+    parser.set_defaults(handler=run, save=None)
 
 
 def _numbers(option: str, text: str, count: int) -> tuple[float, ...]:
@@ -128,7 +138,17 @@ def run(args: argparse.Namespace) -> int:
         except (RecordingError, OSError) as exc:
             raise CliError(f"--record: {exc}", 1) from None
         status = (lambda s: (sys.stdout.write(_status_line(s)), sys.stdout.flush())) if tty else None
-        summary: LoopSummary = run_loop(rig.parts, rig.settings, clock, status=status)
+        target = viewer_target(args)
+        if target is not None:
+            rig.parts.live = live_view(target, who="flocklab demo", cameras=[c.name for c in rig.cameras],
+                                       robot_ids=rig.settings.robot_ids, bounds=table_bounds(rig.table),
+                                       heading_m=rig.markers.heading_offset_m,
+                                       robot_radius_m=rig.parts.vehicle.plant.diameter_m / 2)
+        try:
+            summary: LoopSummary = run_loop(rig.parts, rig.settings, clock, status=status)
+        finally:
+            if rig.parts.live is not None:
+                rig.parts.live.close()
         if tty:
             sys.stdout.write("\n")
     from recordings.reader import RunLog

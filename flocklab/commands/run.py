@@ -31,7 +31,7 @@ from flocklab.experiment_file import builtin_experiments, load_experiment
 from flocklab.experiment_parts import demo_scenario_of, loop_settings, open_camera, probe
 from flocklab.loop import DryLink, LabParts, LoopSettings, LoopSummary, run_loop
 from flocklab.loop_record import LoopRecording, loop_manifest
-from flocklab.viewer_options import add_viewer_options, viewer_target
+from flocklab.viewer_options import add_viewer_options, live_view, viewer_target
 from recordings.errors import RecordingError, RunExistsError
 from robots.errors import RobotError
 from vision.errors import SourceError, VisionError
@@ -135,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
         if record is not None:
             parts.recording = _recorder(args, exp, record, settings, parts, bounds)
         if target is not None:
-            parts.live = _live(target, exp, parts, bounds)
+            parts.live = live_view(target, who="flocklab run", cameras=parts.tracker.names,
+                                   robot_ids=exp.robot_ids.tolist(), bounds=bounds,
+                                   heading_m=exp.markers.heading_offset_m, robot_radius_m=exp.model.diameter_m / 2)
             stack.callback(parts.live.close)
         try:
             summary = run_loop(parts, settings, clock, status=None if args.json else _status)
@@ -210,19 +212,6 @@ def _recorder(args: argparse.Namespace, exp: Experiment, path: Path, settings: L
         raise CliError(f"--record: {exc} (--overwrite replaces it)") from None
     except RecordingError as exc:
         raise CliError(f"--record: {exc}", 1) from None
-
-
-def _live(target: Any, exp: Experiment, parts: LabParts, bounds: Any) -> Any:
-    from recordings.rerun_live import LiveRerunLog
-
-    try:
-        log = LiveRerunLog(target, cameras=list(parts.tracker.names), robot_ids=exp.robot_ids.tolist(), bounds=bounds,
-                           heading_m=exp.markers.heading_offset_m, robot_radius_m=exp.model.diameter_m / 2)
-    except RecordingError as exc:
-        raise CliError(f"viewer: {exc}", 1) from None
-    if target.url is not None:
-        print(f"flocklab run: streaming to {target.describe()}", file=sys.stderr)
-    return log
 
 
 def _status(s: dict[str, Any]) -> None:
