@@ -158,6 +158,24 @@ class ColourClass:
         distance = abs(float(hue_difference(self.hue_deg, other.hue_deg)))
         return distance - self.hue_tol_deg - other.hue_tol_deg
 
+    def overlaps(self, other: ColourClass) -> bool:
+        """Whether some pixel would be accepted by both classes.
+
+        The hue ranges meet (:meth:`hue_margin` ``<= 0``: the bounds are inclusive) and so do the
+        saturation and the value ranges.
+
+        >>> red = ColourClass("red", 0.0, 25.0, 0.35, 0.25)
+        >>> red.overlaps(ColourClass("yellow", 60.0, 25.0, 0.35, 0.25))
+        False
+        >>> red.overlaps(ColourClass("orange", 40.0, 25.0, 0.35, 0.25))
+        True
+        """
+        return (
+            self.hue_margin(other) <= 0.0
+            and max(self.sat_min, other.sat_min) <= min(self.sat_max, other.sat_max)
+            and max(self.val_min, other.val_min) <= min(self.val_max, other.val_max)
+        )
+
 
 # ---------------------------------------------------------------------------------------- tables
 

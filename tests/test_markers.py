@@ -176,3 +176,23 @@ def test_the_defaults_built_in_code_are_the_defaults_read_from_their_document(n:
     doc = markers_to_dict(default_markers(n))
     assert doc == default_markers_dict(n)
     assert markers_from_dict(doc) == default_markers(n)
+
+
+@pytest.mark.parametrize(("hue", "tolerance"), [("0.0", "25.0"), ("30.0", "25.0"), ("50.0", "25.0")])
+def test_overlapping_hues_are_refused_naming_both_colours(tmp_path: Path, hue: str, tolerance: str) -> None:
+    """Yellow moved onto red's hue (or within both tolerances of it): the tracker could not tell them apart."""
+    old = "[colours.yellow]\nhue = 60.0\nhue_tolerance = 25.0"
+    assert old in BASE
+    path = _write(tmp_path, BASE.replace(old, f"[colours.yellow]\nhue = {hue}\nhue_tolerance = {tolerance}", 1))
+    with pytest.raises(MarkerConfigError) as exc:
+        load_markers(path)
+    assert exc.value.field == "colours.yellow"
+    assert "'red'" in str(exc.value) and "'yellow'" in str(exc.value) and str(path) in str(exc.value)
+
+
+def test_hues_that_meet_only_outside_each_others_value_range_are_kept(tmp_path: Path) -> None:
+    old = "[colours.yellow]\nhue = 60.0\nhue_tolerance = 25.0\nsaturation_min = 0.35\nvalue_min = 0.25"
+    new = "[colours.yellow]\nhue = 20.0\nhue_tolerance = 25.0\nsaturation_min = 0.35\nvalue_min = 0.25\nvalue_max = 0.2"
+    assert old in BASE
+    text = BASE.replace(old, new, 1).replace("value_min = 0.25\nvalue_max = 0.2", "value_min = 0.1\nvalue_max = 0.2", 1)
+    assert load_markers(_write(tmp_path, text)).colours["yellow"].val_max == 0.2

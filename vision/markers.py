@@ -198,6 +198,19 @@ class MarkerConfig:
             if value is None:
                 raise MarkerConfigError(src, f"colours.{cname}.paint", "missing")
             paint[cname] = checked_paint(value, src, f"colours.{cname}.paint")
+        names = list(colours)
+        for i, first in enumerate(names):
+            for second in names[i + 1 :]:
+                a, b = colours[first], colours[second]
+                if a.overlaps(b):
+                    raise MarkerConfigError(
+                        src,
+                        f"colours.{second}",
+                        f"overlaps colour {first!r}: hues {a.hue_deg:g} +- {a.hue_tol_deg:g} and "
+                        f"{b.hue_deg:g} +- {b.hue_tol_deg:g} degrees share {-a.hue_margin(b):g} degrees "
+                        f"(and their saturation and value ranges meet), so the tracker could not tell "
+                        f"{first!r} from {second!r}",
+                    )
         object.__setattr__(self, "colours", colours)
         object.__setattr__(self, "paint", paint)
         robots = tuple(self.robots)
