@@ -164,6 +164,7 @@ class ColourClass:
         The hue ranges meet (:meth:`hue_margin` ``<= 0``: the bounds are inclusive) and so do the
         saturation and the value ranges.
 
+        >>> from calibration.colours import ColourClass
         >>> red = ColourClass("red", 0.0, 25.0, 0.35, 0.25)
         >>> red.overlaps(ColourClass("yellow", 60.0, 25.0, 0.35, 0.25))
         False

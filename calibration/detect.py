@@ -22,6 +22,7 @@ import numpy as np
 
 from calibration.boards import Board
 from calibration.errors import CalibrationError, PatternNotFound
+from calibration.image_io import read_image_file
 
 #: Least number of ChArUco corners for a usable view (a homography needs 4; fewer than 6 is
 #: rarely worth calibrating on).
@@ -74,7 +75,7 @@ def to_grey(image: np.ndarray, name: str = "image") -> np.ndarray:
 
 def read_image(path: str | PathLike[str]) -> np.ndarray:
     """Read an image file as 8-bit grey; a :class:`CalibrationError` naming the file if unreadable."""
-    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    image = read_image_file(path, cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise CalibrationError(f"{path}: not a readable image")
     return image

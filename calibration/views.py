@@ -19,6 +19,7 @@ import numpy as np
 from calibration.boards import Board
 from calibration.detect import Detection, detect, draw_detection
 from calibration.errors import CalibrationError, PatternNotFound
+from calibration.image_io import write_image_file
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -71,7 +72,7 @@ def detect_all(
             found.append(det)
         if out_dir is not None:
             stem = Path(name).stem if Path(name).suffix else name.replace(" ", "_")
-            cv2.imwrite(str(out_dir / f"{stem}.png"), draw_detection(image, det, board))
+            write_image_file(out_dir / f"{stem}.png", draw_detection(image, det, board))
         done += 1
         if progress is not None:
             progress(done, max(total, done))

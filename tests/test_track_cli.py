@@ -110,7 +110,8 @@ def test_video_file_and_image_folder_sources(tmp_path: Path, capsys: pytest.Capt
 @pytest.mark.parametrize(
     ("argv", "needle"),
     [
-        (["--source", "a.avi", "b.avi"], "--calib"),
+        (["--source", __file__, __file__], "--calib"),  # existing files, no calibration
+        (["--source", "nonexist"], "--source"),  # a mistyped source is not blamed on --calib
         (["--source", "synthetic", "--ticks", "0"], "--ticks"),
         (["--source", "synthetic", "--robots", "31"], "--robots"),
         (["--source", "synthetic", "--calib", "nope.yaml"], "--calib"),

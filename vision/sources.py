@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from calibration.camera import CameraModel
+from calibration.image_io import opencv_name, read_image_file
 from vision.dataset import load_dataset
 from vision.errors import SourceError
 from vision.frames import Frame
@@ -107,6 +108,16 @@ def _as_bgr(image: np.ndarray) -> np.ndarray:
     if image.dtype != np.uint8:
         return cv2.convertScaleAbs(image, alpha=255.0 / float(np.iinfo(image.dtype).max))
     return np.ascontiguousarray(image)
+
+
+def _check_size(image: np.ndarray, image_size: tuple[int, int] | None, where: str) -> None:
+    """Refuse an image whose ``(width, height)`` is not ``image_size`` (the calibration's)."""
+    if image_size is not None and (image.shape[1], image.shape[0]) != image_size:
+        raise SourceError(
+            where,
+            f"is {image.shape[1]}x{image.shape[0]} pixels, but the camera's calibration is for "
+            f"{image_size[0]}x{image_size[1]}: its poses would be wrong",
+        )
 
 
 class OpenCVDeviceSource(FrameSourceBase):
@@ -231,12 +242,16 @@ class VideoFileSource(FrameSourceBase):
         Time between frames, seconds; default ``1 / fps`` from the file.
     start_time:
         Timestamp of the first frame, seconds.
+    image_size:
+        ``(width, height)`` in pixels the frames must have (the camera calibration's); ``None``
+        checks nothing.
 
     Raises
     ------
     SourceError
-        The file does not exist, does not open as a video, or has no frame rate and no
-        ``period`` was given.
+        The file does not exist, has a name that is not UTF-8, does not open as a video, or has
+        no frame rate and no ``period`` was given; when read, a frame of another size than
+        ``image_size``.
     """
 
     def __init__(
@@ -246,12 +261,17 @@ class VideoFileSource(FrameSourceBase):
         camera: str = "cam0",
         period: float | None = None,
         start_time: float = 0.0,
+        image_size: tuple[int, int] | None = None,
     ) -> None:
         self.path = Path(path)
         self.camera = camera
         if not self.path.is_file():
             raise SourceError(self.path, "no such video file")
-        cap = cv2.VideoCapture(str(self.path))
+        name = opencv_name(self.path)
+        if name is None:
+            raise SourceError(self.path, "the file name is not UTF-8, which OpenCV cannot open: rename the file")
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        cap = cv2.VideoCapture(name)
         if not cap.isOpened():
             cap.release()
             raise SourceError(self.path, "cannot be opened as a video (unknown container or codec)")
@@ -273,6 +293,7 @@ class VideoFileSource(FrameSourceBase):
         ok, image = self._cap.read()
         if not ok or image is None:
             return None
+        _check_size(image, self.image_size, f"{self.path} frame {self._index}")
         frame = Frame(
             image=_as_bgr(image),
             timestamp=self._start + self._index * self.period,
@@ -341,6 +362,9 @@ class ImageFolderSource(FrameSourceBase):
         Timestamp of the first frame with ``period``, seconds.
     truths:
         For datasets: the truth of each frame (attached to the frames).
+    image_size:
+        ``(width, height)`` in pixels the images must have (the camera calibration's); ``None``
+        checks nothing.
 
     Timestamps come, in order of preference, from ``timestamps``, from a sidecar
     ``timestamps.csv`` beside the images (``filename,timestamp_s`` lines, an optional header),
@@ -349,7 +373,8 @@ class ImageFolderSource(FrameSourceBase):
     Raises
     ------
     SourceError
-        No such folder, no images, no way to time them, or (when read) a file that is not an image.
+        No such folder, no images, no way to time them, or (when read) a file that is not an image
+        or not of ``image_size``.
     """
 
     def __init__(
@@ -361,8 +386,10 @@ class ImageFolderSource(FrameSourceBase):
         timestamps: Sequence[float] | None = None,
         start_time: float = 0.0,
         truths: Sequence[FrameTruth | None] | None = None,
+        image_size: tuple[int, int] | None = None,
     ) -> None:
         self.camera = camera
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self.files, folder = _image_files(folder_or_glob)
         if not self.files:
             raise SourceError(folder_or_glob, f"no image files ({', '.join(IMAGE_SUFFIXES)})")
@@ -395,9 +422,10 @@ class ImageFolderSource(FrameSourceBase):
         if self._closed or self._index >= len(self.files):
             return None
         path = self.files[self._index]
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        image = read_image_file(path, cv2.IMREAD_COLOR)
         if image is None:
             raise SourceError(path, "cannot be read as an image")
+        _check_size(image, self.image_size, str(path))
         truth = self._truths[self._index] if self._truths is not None else None
         frame = Frame(
             image=_as_bgr(image), timestamp=self.timestamps[self._index], camera=self.camera, index=self._index, truth=truth
@@ -434,6 +462,7 @@ class ReplaySource(ImageFolderSource):
         if camera not in self.dataset.frames:
             known = ", ".join(self.dataset.cameras)
             raise SourceError(self.dataset.root / "rig.yaml", f"no camera {camera!r} (cameras: {known})")
+        self._calibration = self.dataset.camera(camera)
         times, truths = self.dataset.read_index(camera)
         folder = self.dataset.frames[camera]
         if not folder.is_dir():
@@ -443,8 +472,9 @@ class ReplaySource(ImageFolderSource):
             camera=camera,
             timestamps=times,
             truths=truths if all(t is not None for t in truths) else None,
+            image_size=self._calibration.image_size,
         )
 
     def calibration(self) -> CameraModel:
         """The camera's calibration from the dataset."""
-        return self.dataset.camera(self.camera)
+        return self._calibration

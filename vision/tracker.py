@@ -212,6 +212,11 @@ class Tracker:
                 raise VisionError(
                     f"tracker: frame from camera {frame.camera!r} given in the place of {cam.name!r}"
                 )
+            if (frame.image.shape[1], frame.image.shape[0]) != tuple(cam.image_size):
+                raise VisionError(
+                    f"tracker: frame {frame.index} of camera {name!r} is {frame.image.shape[1]}x"
+                    f"{frame.image.shape[0]} pixels, but its calibration is for {cam.image_size[0]}x{cam.image_size[1]}"
+                )
             self._ok[c] += 1
             self._last_ts[c] = frame.timestamp
             blobs, found, full = self._camera_tick(c, frame, use_full)

@@ -27,6 +27,7 @@ from calibration.errors import CalibrationError, CalibrationFileError
 from calibration.extrinsics import ExtrinsicsResult, pose_from_board, pose_from_markers
 from calibration.fiducials import FloorSurvey, load_survey
 from calibration.files import load_camera_with_meta, save_camera
+from calibration.image_io import read_image_file
 from calibration.intrinsics import IntrinsicsOptions, IntrinsicsResult, calibrate_images, calibrate_views
 from calibration.meta import CalibrationMeta
 from calibration.stereo import relative_pose_from_images
@@ -280,7 +281,7 @@ def _regions(path: str) -> dict[str, list[Region]]:
 
 def run_colours(args: argparse.Namespace) -> int:
     """``calibrate colours``: thresholds per marker colour, with the pair margins."""
-    image = cv2.imread(args.image, cv2.IMREAD_COLOR)
+    image = read_image_file(args.image, cv2.IMREAD_COLOR)
     if image is None:
         raise CliError(f"{args.image}: not a readable image")
     regions = _regions(args.regions)

@@ -21,6 +21,7 @@ import numpy as np
 from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
 from calibration.files import load_camera
+from calibration.image_io import write_image_file
 from control.errors import ConfigError
 from flocklab.cli import CliError
 from flocklab.progress import Progress
@@ -199,8 +200,7 @@ def run(args: argparse.Namespace) -> int:
                 for cam, gen in zip(cameras, noise, strict=True):
                     frame = renderer.render(cam, scene, degradations, gen)
                     path = out / "frames" / cam.name / frame_name(k, args.image_format)
-                    if not cv2.imwrite(str(path), frame.image, params):
-                        raise CliError(f"--output: cannot write {path}", 1)
+                    write_image_file(path, frame.image, params)
                     truths.append(frame.truth)
                 truth_file.write(truth_line(k, truths) + "\n")
                 bar.update_to(k + 1, args.frames)

@@ -157,6 +157,9 @@ def _open(args: argparse.Namespace) -> tuple[list[CameraModel], MarkerConfig, li
             raise CliError(f"--calib: {len(cams)} files for the dataset's {len(sources)} cameras")
         return cams, _markers(args, dataset.markers_path), sources, args.ticks
     if not args.calib:
+        for item in src:  # a mistyped source is the fault, not the calibration that would follow it
+            if not (item.isdigit() or item.startswith("/dev/") or any(ch in item for ch in "*?[")) and not Path(item).exists():
+                raise CliError(f"--source: {item}: no such file, folder or dataset")
         raise CliError("--calib: give one calibration file per camera of --source")
     cams = _cameras(args.calib)
     if len(src) != len(cams):
@@ -169,11 +172,11 @@ def _open(args: argparse.Namespace) -> tuple[list[CameraModel], MarkerConfig, li
             if item.isdigit():
                 sources.append(OpenCVDeviceSource(int(item), width=cam.image_size[0], height=cam.image_size[1], camera=cam.name))
             elif path.is_dir() or any(ch in item for ch in "*?["):
-                sources.append(ImageFolderSource(item, camera=cam.name, period=args.period))
+                sources.append(ImageFolderSource(item, camera=cam.name, period=args.period, image_size=cam.image_size))
             elif item.startswith("/dev/"):
                 sources.append(OpenCVDeviceSource(item, width=cam.image_size[0], height=cam.image_size[1], camera=cam.name))
             else:
-                sources.append(VideoFileSource(path, camera=cam.name))
+                sources.append(VideoFileSource(path, camera=cam.name, image_size=cam.image_size))
     except SourceError as exc:
         for s in sources:
             s.close()
@@ -248,6 +251,8 @@ def run(args: argparse.Namespace) -> int:
                 bar.update()
     except SourceError as exc:
         raise CliError(f"--source: {exc}", 1) from None
+    except VisionError as exc:
+        raise CliError(f"--source/--calib: {exc}", 1) from None
     except BrokenPipeError:
         # The reader went away (``flocklab track ... | head``): stop quietly.
         devnull = os.open(os.devnull, os.O_WRONLY)
