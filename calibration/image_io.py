@@ -7,6 +7,7 @@ encoding to OpenCV (``cv2.imdecode``, ``cv2.imencode``).
 
 >>> import tempfile, numpy as np
 >>> from pathlib import Path
+>>> from calibration.image_io import read_image_file, write_image_file
 >>> folder = Path(tempfile.mkdtemp())
 >>> image = np.full((4, 6, 3), 200, np.uint8)
 >>> write_image_file(folder / "grey.png", image)
@@ -64,6 +65,7 @@ def opencv_name(path: str | os.PathLike[str]) -> str | None:
 
     ``None`` when the name is not valid UTF-8 (OpenCV would crash on it): the caller refuses it.
 
+    >>> from calibration.image_io import opencv_name
     >>> opencv_name("run/left.avi")
     'run/left.avi'
     >>> opencv_name(os.fsdecode(b"run/l\\xe9ft.avi")) is None
