@@ -65,6 +65,7 @@ def opencv_name(path: str | os.PathLike[str]) -> str | None:
 
     ``None`` when the name is not valid UTF-8 (OpenCV would crash on it): the caller refuses it.
 
+    >>> import os
     >>> from calibration.image_io import opencv_name
     >>> opencv_name("run/left.avi")
     'run/left.avi'
