@@ -15,6 +15,7 @@ the "average reprojection error".
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
@@ -64,7 +65,10 @@ class IntrinsicsOptions:
         (ChArUco corners next to a marker on a steep view can be off by a pixel). ``None``: keep
         every point of the views kept.
     min_views:
-        Least number of views to calibrate on.
+        Least number of views to calibrate on, duplicates counted once.
+    duplicate_px:
+        Two views are the same view (a static video, one image given twice) when the board points
+        they share lie within this RMS distance of each other, pixels.
     coverage_cells:
         ``(columns, rows)`` grid of image cells checked for coverage.
     """
@@ -79,6 +83,7 @@ class IntrinsicsOptions:
     point_outlier_factor: float | None = None
     min_views: int = 4
     coverage_cells: tuple[int, int] = (4, 4)
+    duplicate_px: float = 2.0
 
     def __post_init__(self) -> None:
         if not 0 <= int(self.radial) <= 6 or int(self.radial) != self.radial:
@@ -93,6 +98,10 @@ class IntrinsicsOptions:
             raise CalibrationError(f"min_views: {self.min_views} must be at least 3")
         if min(self.coverage_cells) < 1:
             raise CalibrationError(f"coverage_cells: {self.coverage_cells} must be positive")
+        if not (math.isfinite(self.duplicate_px) and self.duplicate_px >= 0):
+            raise CalibrationError(f"duplicate_px: {self.duplicate_px} must be a finite number of pixels >= 0")
+        if self.principal_point is not None and not all(math.isfinite(c) for c in self.principal_point):
+            raise CalibrationError(f"principal_point: {self.principal_point} must be finite pixels")
 
     def cv_flags(self) -> int:
         """The ``cv2.CALIB_*`` flags."""
@@ -285,6 +294,27 @@ def coverage_grid(detections: Sequence[Detection], image_size: tuple[int, int], 
     return grid
 
 
+def duplicate_views(views: Sequence[Detection], tolerance_px: float) -> dict[str, list[str]]:
+    """The views that repeat an earlier one: ``{first view: [names of its repeats]}``.
+
+    A view repeats an earlier one when they share at least four board points and those lie
+    within ``tolerance_px`` RMS of each other (pixels).
+    """
+    kept: list[Detection] = []
+    repeats: dict[str, list[str]] = {}
+    for view in views:
+        for first in kept:
+            _, a, b = np.intersect1d(first.ids, view.ids, return_indices=True)
+            if a.size >= 4:
+                d = first.image_points[a] - view.image_points[b]
+                if math.sqrt(float(np.mean(np.sum(d * d, axis=1)))) <= tolerance_px:
+                    repeats.setdefault(first.name, []).append(view.name)
+                    break
+        else:
+            kept.append(view)
+    return repeats
+
+
 def calibrate_views(
     detections: Sequence[Detection],
     board: Board,
@@ -322,6 +352,15 @@ def calibrate_views(
     if len(sizes) != 1:
         raise CalibrationError(f"views of different image sizes: {sorted(sizes)}")
     image_size = sizes.pop()
+    same = duplicate_views(views, options.duplicate_px)
+    distinct = len(views) - sum(len(d) for d in same.values())
+    if distinct < options.min_views:
+        listed = "; ".join(f"{', '.join(dups)} = {first}" for first, dups in same.items())
+        raise CalibrationError(
+            f"calibration needs at least {options.min_views} distinct views of the board, got {distinct} "
+            f"of {len(views)}: these show the board where another view does (within "
+            f"{options.duplicate_px:g} px): {listed}; move or tilt the board between views"
+        )
     rejected: list[tuple[str, float]] = []
     points_rejected = 0
     while True:

@@ -46,10 +46,33 @@ def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise CalibrationFileError(path, "", f"not TOML ({exc})") from None
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux tells it."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _mode_for(path: Path) -> int:
+    """Permission bits for a file written at ``path``: the old file's, or the umask's default."""
+    try:
+        return path.stat().st_mode & 0o7777
+    except OSError:
+        return 0o666 & ~_umask()
+
+
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` (UTF-8, ``\\n`` line ends) to a temporary file beside ``path``, then rename it.
 
-    Readers never see half a file, and a crash leaves the old file in place.
+    Readers never see half a file, and a crash leaves the old file in place. The file keeps the
+    permissions of the file it replaces; a new file gets the umask's default (as ``open`` gives),
+    not the temporary file's 0600, so the lab's other accounts can still read a calibration.
 
     Raises
     ------
@@ -62,6 +85,7 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
     except OSError as exc:
         raise CalibrationFileError(path, "", f"cannot be written ({exc.strerror})") from None
     try:
+        os.fchmod(fd, _mode_for(path))
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
             f.write(text)
         os.replace(tmp, path)

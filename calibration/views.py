@@ -8,6 +8,7 @@ annotated images an operator looks at. Library code never prints: long loops tak
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable, Iterable
 from os import PathLike
@@ -19,7 +20,7 @@ import numpy as np
 from calibration.boards import Board
 from calibration.detect import Detection, detect, draw_detection
 from calibration.errors import CalibrationError, PatternNotFound
-from calibration.image_io import write_image_file
+from calibration.image_io import opencv_name, write_image_file
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -102,7 +103,10 @@ def capture_views(
     """
     live = isinstance(source, int)
     label = f"camera {source}" if live else Path(source).name
-    cap = cv2.VideoCapture(source if live else str(source))
+    name = source if live else opencv_name(source)
+    if name is None:
+        raise CalibrationError(f"{os.fsdecode(os.fspath(source))!r}: the file name is not UTF-8, which OpenCV cannot open: rename the file")
+    cap = cv2.VideoCapture(name)
     if not cap.isOpened():
         raise CalibrationError(f"{label}: cannot be opened")
     kept: list[tuple[str, np.ndarray]] = []

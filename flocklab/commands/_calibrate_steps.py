@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -21,18 +22,19 @@ from calibration.camera import CameraModel
 from calibration.check import check_board, check_markers, check_overlap_board, check_overlap_markers
 from calibration.colour_calibration import calibrate_colours
 from calibration.colour_regions import Region, load_regions
-from calibration.colours import save_colours
+from calibration.colours import format_colours, save_colours
 from calibration.detect import read_image
 from calibration.errors import CalibrationError, CalibrationFileError
 from calibration.extrinsics import ExtrinsicsResult, pose_from_board, pose_from_markers
 from calibration.fiducials import FloorSurvey, load_survey
-from calibration.files import load_camera_with_meta, save_camera
+from calibration.files import format_camera, load_camera_with_meta, save_camera
 from calibration.image_io import read_image_file
 from calibration.intrinsics import IntrinsicsOptions, IntrinsicsResult, calibrate_images, calibrate_views
 from calibration.meta import CalibrationMeta
 from calibration.stereo import relative_pose_from_images
 from calibration.views import VIDEO_SUFFIXES, capture_views, detect_all, image_files
 from flocklab.cli import CliError
+from flocklab.outputs import check_output, write_or_rescue
 from flocklab.progress import Progress
 
 CALIBRATION_SUFFIXES = (".yaml", ".yml")
@@ -113,8 +115,21 @@ def _options(args: argparse.Namespace) -> IntrinsicsOptions:
         )
     except CalibrationError as exc:
         option = {"radial": "--radial", "outlier_factor": "--outlier-factor",
+                  "principal_point": "--fix-principal-point",
                   "point_outlier_factor": "--reject-points"}.get(str(exc).split(":")[0], "options")
         raise CliError(f"{option}: {exc}") from None
+
+
+def _annotate_dir(path: str | None) -> None:
+    """Create ``--annotate``'s folder before the work (a folder that cannot be made is an option error)."""
+    if path is None:
+        return
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--annotate {path}: cannot create the folder ({exc.strerror or exc})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise CliError(f"--annotate {path}: cannot write into the folder (permission denied)")
 
 
 def run_intrinsics(args: argparse.Namespace) -> int:
@@ -126,21 +141,25 @@ def run_intrinsics(args: argparse.Namespace) -> int:
     single: str = args.source[0] if len(args.source) == 1 else ""
     live = single.isdigit() and not Path(single).exists()
     video = bool(single) and Path(single).suffix.lower() in VIDEO_SUFFIXES
+    if live or video:
+        if args.views < options.min_views:
+            raise CliError(f"--views {args.views}: need at least {options.min_views}")
+        if video and not Path(single).is_file():
+            raise CliError(f"{single}: no such video file")
+    else:
+        for s in args.source:
+            if not Path(s).exists():
+                raise CliError(f"{s}: no such image file or folder")
+    check_output(args.output, option="-o", inputs=[] if live else args.source, force=args.force)
+    _annotate_dir(args.annotate)
     try:
         if live or video:
-            if args.views < options.min_views:
-                raise CliError(f"--views {args.views}: need at least {options.min_views}")
-            if video and not Path(single).is_file():
-                raise CliError(f"{single}: no such video file")
             with _progress("views", args.views) as bar:
                 frames, grabbed = capture_views(int(single) if live else single, board, args.views,
                                                 interval=args.interval, progress=bar.update_to)
             found, missing = detect_all(frames, board, total=len(frames), annotate_dir=args.annotate)
             result = calibrate_views(found, board, options, views_total=grabbed, not_found=missing)
         else:
-            for s in args.source:
-                if not Path(s).exists():
-                    raise CliError(f"{s}: no such image file or folder")
             sources: Any = args.source[0] if len(args.source) == 1 else args.source
             files = image_files(sources)
             with _progress("images", len(files)) as bar:
@@ -159,11 +178,8 @@ def run_intrinsics(args: argparse.Namespace) -> int:
 
 
 def _save(output: str, camera: CameraModel, meta: CalibrationMeta) -> None:
-    """Write a calibration file for ``-o``; an unwritable path is the operator's to fix."""
-    try:
-        save_camera(output, camera, meta)
-    except CalibrationError as exc:
-        raise CliError(f"-o: {exc}") from None
+    """Write a calibration file for ``-o`` (checked before the work); if that fails, rescue the result."""
+    write_or_rescue(output, format_camera(camera, meta), lambda: save_camera(output, camera, meta), option="-o")
 
 
 def _print_intrinsics(r: IntrinsicsResult, output: str) -> None:
@@ -185,6 +201,8 @@ def _print_intrinsics(r: IntrinsicsResult, output: str) -> None:
 # ----------------------------------------------------------------------------------- extrinsics
 def run_extrinsics(args: argparse.Namespace) -> int:
     """``calibrate extrinsics``: the camera's pose from floor fiducials."""
+    check_output(args.output, option="-o", inputs=[args.image, *([args.markers] if args.markers else [])],
+                 force=args.force, may_replace=[args.calibration])
     model, meta = _load(args.calibration)
     image = _image(args.image)
     if (image.shape[1], image.shape[0]) != model.image_size:
@@ -242,6 +260,9 @@ def run_stereo(args: argparse.Namespace) -> int:
     board = _board(args)
     if board is None:
         raise CliError("--pattern: required")
+    if args.output:
+        check_output(args.output, option="-o", inputs=[args.calibration0, *args.images0, *args.images1],
+                     force=args.force, may_replace=[args.calibration1])
     cam0, _ = _load(args.calibration0)
     cam1, meta1 = _load(args.calibration1)
     try:
@@ -281,6 +302,7 @@ def _regions(path: str) -> dict[str, list[Region]]:
 
 def run_colours(args: argparse.Namespace) -> int:
     """``calibrate colours``: thresholds per marker colour, with the pair margins."""
+    check_output(args.output, option="-o", inputs=[args.image, args.regions], force=args.force)
     image = read_image_file(args.image, cv2.IMREAD_COLOR)
     if image is None:
         raise CliError(f"{args.image}: not a readable image")
@@ -289,10 +311,8 @@ def run_colours(args: argparse.Namespace) -> int:
         result = calibrate_colours(image, regions, min_margin_deg=args.min_margin)
     except CalibrationError as exc:
         raise CliError(f"{args.regions}: {exc}") from None
-    try:
-        save_colours(args.output, result.classes, result.margins)
-    except CalibrationError as exc:
-        raise CliError(f"-o: {exc}") from None
+    write_or_rescue(args.output, format_colours(result.classes, result.margins),
+                    lambda: save_colours(args.output, result.classes, result.margins), option="-o")
     if args.json:
         _print_json({**result.summary(), "output": args.output})
     else:

@@ -39,6 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "or a video file (.avi, .mp4, ...) read like a live camera")
     _board_options(p, required=True)
     p.add_argument("-o", "--output", required=True, metavar="CAM.yaml", help="calibration file to write")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--name", help="camera name stored in the file (default: the output file's stem)")
     p.add_argument("--fix-aspect-ratio", action="store_true", help="keep fx/fy fixed (at 1)")
     p.add_argument("--fix-principal-point", nargs="?", const="centre", metavar="CX,CY",
@@ -72,6 +73,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--hold-out", metavar="ID,ID", help="marker ids left out of the fit to measure the floor "
                    "error (default: leave each marker out in turn)")
     p.add_argument("-o", "--output", required=True, metavar="CAM.yaml", help="calibration file to write (may be the input)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file other than the input")
     _json_and_handler(p, run_extrinsics)
 
     p = sub.add_parser("stereo", help="the pose of camera 1 relative to camera 0 from image pairs of a board",
@@ -82,7 +84,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--images0", nargs="+", required=True, metavar="IMAGE", help="camera 0's images (or a folder), in pair order")
     p.add_argument("--images1", nargs="+", required=True, metavar="IMAGE", help="camera 1's images (or a folder), in pair order")
     _board_options(p, required=True)
-    p.add_argument("-o", "--output", metavar="CAM1.yaml", help="write camera 1 with its pose in camera 0's frame")
+    p.add_argument("-o", "--output", metavar="CAM1.yaml", help="write camera 1 with its pose in camera 0's frame (may be CAM1.yaml)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file other than CAM1.yaml")
     _json_and_handler(p, run_stereo)
 
     p = sub.add_parser("colours", help="marker colour thresholds from declared regions of an image",
@@ -92,6 +95,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--regions", required=True, metavar="REGIONS.toml",
                    help='TOML file: [regions] red = ["circle:CX,CY,R", "box:X,Y,W,H"] (pixels)')
     p.add_argument("-o", "--output", required=True, metavar="COLOURS.toml", help="colour file to write")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--min-margin", type=float, default=10.0, metavar="DEG",
                    help="warn about colour pairs whose hue margin is below DEG degrees (default 10)")
     _json_and_handler(p, run_colours)
