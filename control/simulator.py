@@ -198,6 +198,8 @@ class RunSummary:
         Metrics of the last tick.
     convergence_time:
         First time (s) after which ``E / d^2`` stayed below the threshold to the end, or ``None``.
+        A tick of two or more robots whose r-graph has no edge (no robot sees another) is not
+        converged, although ``E`` is 0 there.
     connected_time:
         First time (s) after which the r-graph stayed connected to the end, or ``None``.
     min_distance:
@@ -267,7 +269,10 @@ def simulate(
         if on_tick is not None:
             on_tick(tick)
         m = tick.metrics
-        tracker.update(tick.t, m.deviation_energy_normalized)
+        # E is a sum over the r-graph's edges: with none (no robot sees another) it is 0, which
+        # says nothing about a lattice. Such a tick is not converged.
+        alone = m.edges == 0 and tick.positions.shape[0] > 1
+        tracker.update(tick.t, math.inf if alone else m.deviation_energy_normalized)
         connected.update(tick.t, m.components)
         closest = min(closest, m.min_distance)
         collisions += m.min_distance < collision_distance

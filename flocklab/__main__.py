@@ -2,6 +2,10 @@
 
 import sys
 
-from flocklab.cli import main
+try:
+    from flocklab.cli import main
+except KeyboardInterrupt:  # Ctrl-C while Python imports the command line
+    print("flocklab: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

@@ -37,6 +37,17 @@ class CliError(Exception):
         self.exit_code = exit_code
 
 
+def seed(text: str) -> int:
+    """``--seed``'s type: a whole number >= 0 (what numpy's generators take)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative: a seed is a whole number >= 0")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every sub-command module of :mod:`flocklab.commands`."""
     parser = argparse.ArgumentParser(
@@ -54,12 +65,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def write_stdout(text: str) -> None:
+    """Write a command's result to standard output and flush it.
+
+    Raises
+    ------
+    CliError
+        Standard output is closed (``>&-``) or cannot take the text (``> /dev/full``), exit code 1.
+    """
+    if sys.stdout is None:
+        raise CliError("standard output is closed: nowhere to write the result", 1)
+    try:
+        sys.stdout.write(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        raise
+    except OSError as exc:
+        _silence_stdout()
+        raise CliError(f"standard output: cannot write the result ({exc.strerror or exc})", 1) from None
+
+
+def _silence_stdout() -> None:
+    """Point standard output at /dev/null, so the interpreter's final flush does not fail again."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, AttributeError, ValueError):
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the process exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
-        return int(args.handler(args) or 0)
+        parser = build_parser()  # imports every command: numpy, OpenCV... (a second or so)
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        print("flocklab: interrupted", file=sys.stderr)
+        return 130
+    try:
+        code = int(args.handler(args) or 0)
     except CliError as exc:
         print(f"flocklab {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
@@ -68,9 +111,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         # The reader of our output went away (`flocklab sim --json | head`): not an error of ours.
-        # Point stdout at /dev/null so the interpreter's final flush does not complain again.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        _silence_stdout()
         return 141
+    try:
+        if sys.stdout is not None:
+            sys.stdout.flush()
+    except BrokenPipeError:
+        _silence_stdout()
+        return 141
+    except OSError as exc:  # ``> /dev/full``: what the command printed did not arrive
+        _silence_stdout()
+        print(f"flocklab {args.command}: error: standard output: cannot write ({exc.strerror})", file=sys.stderr)
+        return 1
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover - exercised through the console script

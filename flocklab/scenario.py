@@ -115,7 +115,8 @@ class Scenario:
     olfati: OlfatiParams = field(default_factory=OlfatiParams)
 
     def __post_init__(self) -> None:
-        _check(self.agents >= 1, "agents", self.agents, "must be an integer >= 1")
+        _check(1 <= self.agents <= MAX_AGENTS, "agents", self.agents,
+               f"must be an integer from 1 to {MAX_AGENTS} (beyond it the start placement alone takes minutes)")
         _check(self.dim in (2, 3), "dim", self.dim, "must be 2 or 3")
         _check(self.vehicle in VEHICLES, "vehicle", self.vehicle, f"must be one of {VEHICLES}")
         _check(self.controller in CONTROLLERS, "controller", self.controller, f"must be one of {CONTROLLERS}")
@@ -125,6 +126,21 @@ class Scenario:
             value = getattr(self, name)
             _check(math.isfinite(value) and value > 0, name, value, "must be a positive number")
         _check(self.r > self.d, "r", self.r, f"must exceed d = {self.d}")
+        _check(self.robot.v_max * self.dt < self.d, "dt", self.dt,
+               f"is too long: a robot at full speed (vehicle.max_speed = {self.robot.v_max} m/s) would "
+               f"move more than d = {self.d} m in one period")
+        _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0, "seed",
+               self.seed, "must be an integer >= 0")
+        for name in ("look_ahead", "heading_gain"):
+            value = getattr(self, name)
+            _check(math.isfinite(value) and value > 0, f"vehicle.{name}", value, "must be a positive number")
+        points = [("start.centre", self.start_centre), ("rendezvous.position", self.rendezvous),
+                  ("rendezvous.velocity", self.rendezvous_velocity),
+                  *((f"obstacles[{k}].centre", ob.centre) for k, ob in enumerate(self.obstacles))]
+        for name, point in points:
+            if point is not None:
+                _check(all(math.isfinite(x) and abs(x) <= MAX_COORDINATE_M for x in point), name, point,
+                       f"must be finite and within {MAX_COORDINATE_M:g} (metres, m/s) of the origin")
         _check(self.steps >= 1, "steps", self.steps, "must be an integer >= 1")
         _check(self.min_spacing >= self.robot.diameter_m, "min_spacing", self.min_spacing,
                f"must be at least the robot diameter {self.robot.diameter_m} m")
@@ -215,6 +231,14 @@ def simulate_scenario(
                     scenario.make_mission(), scenario.steps, rng=rng,
                     collision_distance=scenario.robot.diameter_m,
                     threshold=scenario.convergence_threshold, progress=progress, on_tick=on_tick)
+
+
+MAX_AGENTS = 100_000
+"""Most robots of a scenario: the random start of 300 000 takes some 10 s and each tick some 6 s."""
+
+MAX_COORDINATE_M = 1e6
+"""Largest coordinate of a start centre, rendez-vous point or obstacle, metres (and speed, m/s):
+beyond it the squares of distances lose every digit of a robot's size."""
 
 
 def _check(ok: bool, name: str, value: Any, rule: str) -> None:

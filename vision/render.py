@@ -35,6 +35,7 @@ seconds. The markers drawn are those of ``docs/markers.md``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -61,6 +62,8 @@ FLOOR_BGR: tuple[int, int, int] = (72, 74, 78)
 OBSTACLE_BGR: tuple[int, int, int] = (34, 34, 38)
 
 #: Texel size of the floor texture, metres.
+#: Longest table side the renderer draws, metres (its floor texture then takes some 400 MB to draw).
+MAX_TABLE_M = 10.0
 _TEXEL_M = 0.002
 
 #: Points sampled on each disc's rim for the visibility test.
@@ -135,6 +138,11 @@ class Renderer:
         self.markers = markers
         self.floor_texture = floor_texture
         self.table = (float(table[0]), float(table[1]))
+        if not all(math.isfinite(v) and 0 < v <= MAX_TABLE_M for v in self.table):
+            raise VisionError(
+                f"renderer: table must be two lengths in (0, {MAX_TABLE_M:g}] metres (the floor texture "
+                f"holds a texel per {_TEXEL_M * 1000:g} mm), got {table[0]} x {table[1]}"
+            )
         self.robot_top_bgr = np.asarray(robot_top_bgr, dtype=np.float64)
         self.robot_side_bgr = np.asarray(robot_side_bgr, dtype=np.float64)
         self._rng = np.random.default_rng(rng)

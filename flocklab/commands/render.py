@@ -13,6 +13,9 @@ import argparse
 import dataclasses
 import itertools
 import math
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import cv2
@@ -23,7 +26,7 @@ from calibration.errors import CalibrationError
 from calibration.files import load_camera
 from calibration.image_io import write_image_file
 from control.errors import ConfigError
-from flocklab.cli import CliError
+from flocklab.cli import CliError, seed
 from flocklab.progress import Progress
 from flocklab.scenes import random_scene, table_bounds
 from vision.dataset import IMAGE_FORMATS, format_rig, frame_name, save_cameras, truth_line
@@ -53,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument("--robots", type=int, default=None,
                         help="number of robots (default: 7, or every robot of --markers)")
     parser.add_argument("--frames", type=int, default=100, help="frames per camera (default: 100)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of motion, floor texture and noise (default: 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of motion, floor texture and noise (default: 0)")
     parser.add_argument("--markers", type=Path, default=None,
                         help="marker configuration TOML (default: the built-in set for --robots robots)")
     parser.add_argument("--calib", type=Path, nargs="+", default=None, metavar="CAM.yaml",
@@ -157,6 +160,41 @@ def _scenes(args: argparse.Namespace, markers: MarkerConfig, rng: np.random.Gene
         raise CliError(f"--robots: {exc}") from None
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _write_dataset(out: Path, args: argparse.Namespace, markers: MarkerConfig, cameras: tuple[CameraModel, ...],
+                   scenes: list[Scene], renderer: Renderer, degradations: Degradations,
+                   noise: list[np.random.Generator]) -> None:
+    """Write the whole dataset into the (new, empty) folder ``out``."""
+    for cam in cameras:
+        (out / "frames" / cam.name).mkdir(parents=True)
+    save_cameras(out, cameras)
+    (out / "markers.toml").write_text(markers_to_toml(markers), encoding="utf-8")
+    info = {"seed": args.seed, "robots": len(markers.robots), "motion": args.motion, "degrade": args.degrade,
+            "speed_m_s": args.speed, "table_m": list(args.table), "cups": args.cups}
+    (out / "rig.yaml").write_text(
+        format_rig([c.name for c in cameras], args.frames, args.period, args.image_format, info), encoding="utf-8"
+    )
+    params = [cv2.IMWRITE_JPEG_QUALITY, 95] if args.image_format == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    try:
+        with (out / "truth.jsonl").open("w", encoding="utf-8") as truth_file, Progress(args.frames, "frames") as bar:
+            for k, scene in enumerate(scenes):
+                truths = []
+                for cam, gen in zip(cameras, noise, strict=True):
+                    frame = renderer.render(cam, scene, degradations, gen)
+                    path = out / "frames" / cam.name / frame_name(k, args.image_format)
+                    write_image_file(path, frame.image, params)
+                    truths.append(frame.truth)
+                truth_file.write(truth_line(k, truths) + "\n")
+                bar.update_to(k + 1, args.frames)
+    except VisionError as exc:
+        raise CliError(str(exc), 2) from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Render the dataset; returns the exit code."""
     if args.frames < 1:
@@ -165,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--period: must be a positive number of seconds, got {args.period}")
     if not args.speed >= 0:
         raise CliError(f"--speed: must be >= 0 m/s, got {args.speed}")
-    if min(args.table) <= 0.2:
+    if not all(math.isfinite(v) for v in args.table) or min(args.table) <= 0.2:
         raise CliError(f"--table: both sides must exceed 0.2 m, got {args.table[0]} x {args.table[1]}")
     if args.cups < 0:
         raise CliError(f"--cups: must be >= 0, got {args.cups}")
@@ -180,33 +218,30 @@ def run(args: argparse.Namespace) -> int:
     if cups:
         scenes = [dataclasses.replace(w, distractors=cups) for w in scenes]
     degradations = DEGRADATIONS[args.degrade]()
-    renderer = Renderer(markers, table=tuple(args.table), rng=seeds[1])
-    noise = seeds[2].spawn(len(cameras))
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        for cam in cameras:
-            (out / "frames" / cam.name).mkdir(parents=True)
-        save_cameras(out, cameras)
-        (out / "markers.toml").write_text(markers_to_toml(markers), encoding="utf-8")
-        info = {"seed": args.seed, "robots": len(markers.robots), "motion": args.motion, "degrade": args.degrade,
-                "speed_m_s": args.speed, "table_m": list(args.table), "cups": args.cups}
-        (out / "rig.yaml").write_text(
-            format_rig([c.name for c in cameras], args.frames, args.period, args.image_format, info), encoding="utf-8"
-        )
-        params = [cv2.IMWRITE_JPEG_QUALITY, 95] if args.image_format == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
-        with (out / "truth.jsonl").open("w", encoding="utf-8") as truth_file, Progress(args.frames, "frames") as bar:
-            for k, scene in enumerate(scenes):
-                truths = []
-                for cam, gen in zip(cameras, noise, strict=True):
-                    frame = renderer.render(cam, scene, degradations, gen)
-                    path = out / "frames" / cam.name / frame_name(k, args.image_format)
-                    write_image_file(path, frame.image, params)
-                    truths.append(frame.truth)
-                truth_file.write(truth_line(k, truths) + "\n")
-                bar.update_to(k + 1, args.frames)
-    except OSError as exc:
-        raise CliError(f"--output: cannot write to {out}: {exc.strerror or exc}", 1) from None
+        renderer = Renderer(markers, table=tuple(args.table), rng=seeds[1])
     except VisionError as exc:
-        raise CliError(str(exc), 2) from None
+        raise CliError(f"--table: {exc}") from None
+    noise = seeds[2].spawn(len(cameras))
+    # Everything goes to a hidden folder beside the output, renamed into place when complete: an
+    # interrupted or failed render leaves no half dataset behind.
+    if not out.parent.is_dir():
+        raise CliError(f"--output: {out}: folder {out.parent} does not exist")
+    try:
+        work = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    except OSError as exc:
+        raise CliError(f"--output: cannot write to {out.parent}: {exc.strerror or exc}", 1) from None
+    try:
+        _write_dataset(work, args, markers, cameras, scenes, renderer, degradations, noise)
+        work.chmod(0o777 & ~_umask())  # mkdtemp's 0700 would hide the dataset from the lab's other accounts
+        if out.exists():
+            out.rmdir()  # empty: checked above
+        work.rename(out)
+    except OSError as exc:
+        shutil.rmtree(work, ignore_errors=True)
+        raise CliError(f"--output: cannot write to {out}: {exc.strerror or exc}", 1) from None
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
     print(f"wrote {args.frames} frames x {len(cameras)} cameras ({', '.join(c.name for c in cameras)}) to {out}")
     return 0

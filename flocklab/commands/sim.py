@@ -5,14 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 from typing import Any
 
-from control.errors import ConfigError
+from control.errors import ConfigError, ControlError
 from control.simulator import RunSummary
 from flocklab import scenario as scen
-from flocklab.cli import CliError
+from flocklab.cli import CliError, seed, write_stdout
 from flocklab.progress import Progress
 from recordings.errors import RecordingError, RunExistsError
 
@@ -44,7 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "--obstacle=-0.5,0,0.05 when the first coordinate is negative)")
     parser.add_argument("--steps", type=int, help="number of control periods to simulate (default: the scenario's)")
     parser.add_argument("--dt", type=float, help="control period in seconds (default: the scenario's, 0.1 in the built-ins)")
-    parser.add_argument("--seed", type=int, help="seed of the random start and of the noise (default: the scenario's)")
+    parser.add_argument("--seed", type=seed, help="seed of the random start and of the noise (default: the scenario's)")
     parser.add_argument("--noise", action="store_true", default=None,
                         help="measurement noise of the paper's vision system (0.5 cm, 1 deg)")
     parser.add_argument("--delay", type=int, metavar="TICKS", help="measurement delay in control periods")
@@ -105,8 +106,28 @@ def _scenario(args: argparse.Namespace) -> scen.Scenario:
             dt=args.dt, seed=args.seed, noise=args.noise, delay_ticks=args.delay,
         )
     except ConfigError as exc:
-        option = "--vehicle/--dim" if "unicycles move in the plane" in str(exc) else "options"
-        raise CliError(f"{option}: {exc}") from None
+        raise CliError(f"{_option_of(exc, args)}: {exc}") from None
+
+
+_OPTIONS = {"agents": "--agents", "start.side": "--agents", "dim": "--dim", "vehicle": "--vehicle/--dim",
+            "controller": "--controller", "rendezvous.position": "--rendezvous",
+            "rendezvous.velocity": "--moving-rendezvous", "steps": "--steps", "dt": "--dt", "seed": "--seed"}
+
+
+def _option_of(exc: ConfigError, args: argparse.Namespace) -> str:
+    """The option behind a scenario field's error (or the scenario file, when no option set it)."""
+    match = re.search(r"field '([^']+)'", str(exc))
+    name = match.group(1) if match else ""
+    if name.startswith("obstacles["):
+        return "--obstacle" if args.obstacle else args.scenario
+    option = _OPTIONS.get(name)
+    if option is None:
+        return args.scenario
+    given = {"--agents": args.agents, "--dim": args.dim, "--vehicle/--dim": args.vehicle or args.dim,
+             "--controller": args.controller, "--rendezvous": args.rendezvous,
+             "--moving-rendezvous": args.moving_rendezvous, "--steps": args.steps, "--dt": args.dt,
+             "--seed": args.seed}
+    return option if given.get(option) is not None else args.scenario
 
 
 def _number(x: float | None) -> float | None:
@@ -185,6 +206,8 @@ def run(args: argparse.Namespace) -> int:
                                             progress=bar.update_to)
     except ConfigError as exc:
         raise CliError(str(exc), 2) from None
+    except ControlError as exc:
+        raise CliError(f"{args.scenario}: the simulation failed: {exc}", 1) from None
     except ValueError as exc:
         raise CliError(f"--record-frames-every: {exc}") from None
     except RunExistsError as exc:
@@ -192,9 +215,13 @@ def run(args: argparse.Namespace) -> int:
     except RecordingError as exc:
         raise CliError(f"--record: {exc}", 1) from None
     data = report(sc, summary)
+    bad = sorted(k for k, v in data.items() if isinstance(v, float) and not math.isfinite(v))
+    if bad:
+        raise CliError(f"the run gave non-finite figures ({', '.join(f'{k} = {data[k]}' for k in bad)}): "
+                       "the robots left any sensible range; check the scenario's distances and speeds", 1)
     if args.json:
-        json.dump(data, sys.stdout)
-        sys.stdout.write("\n")
+        text = json.dumps(data, allow_nan=False) + "\n"
     else:
-        print(_summary_text(data))
+        text = _summary_text(data) + "\n"
+    write_stdout(text)
     return 0

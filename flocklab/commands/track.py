@@ -33,7 +33,8 @@ from pathlib import Path
 from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
 from calibration.files import load_camera
-from flocklab.cli import CliError
+from flocklab.cli import CliError, seed
+from flocklab.outputs import check_output
 from flocklab.progress import Progress
 from flocklab.scenes import random_walk
 from flocklab.viewer_options import add_viewer_options, viewer_target
@@ -81,7 +82,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         "the sources end)")
     parser.add_argument("--robots", type=int, default=7,
                         help="robots of the synthetic run (default: 7; 1..30 with the built-in markers)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic run (default: 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the synthetic run (default: 0)")
     parser.add_argument("--degrade", choices=sorted(DEGRADATIONS), default="realistic",
                         help="camera degradations of the synthetic run (default: realistic)")
     parser.add_argument("--speed", type=float, default=0.1,
@@ -95,7 +96,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         "(see docs/recordings.md)")
     parser.add_argument("--record-frames-every", type=int, metavar="N",
                         help="with --record: also record every camera's frame (JPEG) every N ticks")
-    parser.add_argument("--overwrite", action="store_true", help="with --record: replace an existing run file")
+    parser.add_argument("--overwrite", "--force", dest="overwrite", action="store_true",
+                        help="replace an existing --record run file or --save recording (never an input)")
     parser.set_defaults(handler=run)
 
 
@@ -209,7 +211,11 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--ticks: must be at least 1, got {args.ticks}")
     if not (math.isfinite(args.period) and args.period > 0):
         raise CliError(f"--period: must be a positive time in seconds, got {args.period}")
-    target = viewer_target(args)
+    inputs = [*args.source, *(args.calib or []), *([args.markers] if args.markers else [])]
+    for option, out in (("--save", args.save), ("--record", args.record)):
+        if out is not None:
+            check_output(out, option=option, inputs=inputs, force=True)  # existing files: below
+    target = viewer_target(args, overwrite=args.overwrite)
     every = args.record_frames_every
     if every is not None and (args.record is None or every < 1):
         raise CliError(f"--record-frames-every {every}: needs --record and N >= 1")
