@@ -34,6 +34,8 @@ _HOMES = {
     "calibration.distortion": ("Distortion",),
     "calibration.files": ("load_camera", "load_camera_with_meta", "save_camera"),
     "calibration.meta": ("BoardSpec", "CalibrationMeta"),
+    "calibration.ros_camera_info": ("format_camera_info", "save_camera_info"),
+    "calibration.image_io": ("read_image_file", "write_image_file"),
     "calibration.boards": ("Board", "board_from_options", "floor_board_pose"),
     "calibration.fiducials": ("FloorMarker", "FloorSurvey", "load_survey", "save_survey"),
     "calibration.colours": ("ColourClass", "load_colours", "save_colours"),

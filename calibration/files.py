@@ -6,7 +6,8 @@ names of OpenCV's own calibration sample, so any OpenCV program reads it; it hol
 distortion vector (up to 14 coefficients, where ROS ``camera_info`` knows only ``plumb_bob`` and
 ``rational_polynomial``) and has room for what ``camera_info`` has none for: the camera's pose in
 the lab's world frame, residuals, the board and the model flags. ROS ``camera_info`` files are
-loaded too (their rectification and projection matrices are ignored; they carry no pose).
+loaded too (their rectification and projection matrices are kept in the
+:class:`~calibration.meta.CalibrationMeta`; they carry no pose).
 
 Numbers are written in Python's shortest exact form (``repr``), so a file reloads bit for bit and
 a re-calibration shows up in ``git diff`` as the lines that changed. Files are written whole to a
@@ -115,11 +116,33 @@ def _board(name: str, board: BoardSpec) -> list[str]:
     return lines
 
 
+HEADER = "# flocklab camera calibration (OpenCV FileStorage YAML; complete when its last line is the end line)"
+"""The comment that opens a file :func:`format_camera` writes: such a file must end with :data:`END_LINE`."""
+END_LINE = "# end of calibration file"
+"""The last line of a file :func:`format_camera` writes: without it the file was cut short."""
+
+
+def _check_complete(path: Path, text: str) -> None:
+    """Refuse a file that was cut short (``head -c 700``, a full disk, a copy interrupted).
+
+    Every file OpenCV's FileStorage or :func:`format_camera` writes ends with a line end, and ours
+    with :data:`END_LINE` too; a cut inside a number would otherwise read as another number, and
+    a cut between fields as a file without them.
+    """
+    if not text.strip():
+        return  # empty: the parser's message
+    cut = "the file was cut short (truncated): write or copy it again"
+    if text.lstrip().startswith("%YAML") and not text.endswith("\n"):
+        raise CalibrationFileError(path, "", f"ends in the middle of a line; {cut}")
+    if HEADER in text.split("\n", 3)[:3] and text.rstrip("\n").rsplit("\n", 1)[-1] != END_LINE:
+        raise CalibrationFileError(path, "", f"does not end with {END_LINE!r}; {cut}")
+
+
 def format_camera(model: CameraModel, meta: CalibrationMeta | None = None) -> str:
     """The text of the calibration file for ``model`` (what :func:`save_camera` writes)."""
     meta = CalibrationMeta() if meta is None else meta
     width, height = model.image_size
-    lines = ["%YAML:1.0", "---", "# flocklab camera calibration (OpenCV FileStorage YAML)"]
+    lines = ["%YAML:1.0", "---", HEADER]
     lines.append(f"camera_name: {_str(model.name)}")
     if meta.date is not None:
         lines.append(f"calibration_date: {_str(meta.date)}")
@@ -153,6 +176,11 @@ def format_camera(model: CameraModel, meta: CalibrationMeta | None = None) -> st
         lines += _matrix("floor_errors_m", np.array(meta.floor_errors_m)[:, None])
     if meta.notes:
         lines.append(f"notes: {_str(meta.notes)}")
+    if meta.rectification:
+        lines += _matrix("rectification_matrix", np.array(meta.rectification).reshape(3, 3))
+    if meta.projection:
+        lines += _matrix("projection_matrix", np.array(meta.projection).reshape(3, 4))
+    lines.append(END_LINE)
     return "\n".join(lines) + "\n"
 
 
@@ -325,8 +353,10 @@ def load_camera_with_meta(
         shapes, non-numeric values, an inconsistent model, or another image size.
     """
     path = Path(path)
+    text = read_text(path)
+    _check_complete(path, text)
     try:
-        root = parse(read_text(path))
+        root = parse(text)
     except YamlSubsetError as exc:
         raise CalibrationFileError(path, "", f"not a calibration file ({exc})") from None
     reader = _Reader(path, root)
@@ -390,8 +420,14 @@ def load_camera_with_meta(
         extrinsics_rms_px=ext_rms,
         floor_errors_m=reader.errors("floor_errors_m"),
         notes=reader.string(root, "notes", required=False) or "",
+        rectification=_flat(reader.matrix("rectification_matrix", [(3, 3)], required=False)),
+        projection=_flat(reader.matrix("projection_matrix", [(3, 4)], required=False)),
     )
     return model, meta
+
+
+def _flat(matrix: np.ndarray | None) -> tuple[float, ...]:
+    return () if matrix is None else tuple(float(v) for v in matrix.ravel())
 
 
 def load_camera(path: str | os.PathLike[str], *, image_size: tuple[int, int] | None = None) -> CameraModel:

@@ -120,6 +120,10 @@ class CalibrationMeta:
         Metric errors on held-out surveyed floor points, metres.
     notes:
         Free text for the operator.
+    rectification, projection:
+        A ROS ``camera_info``'s rectification matrix (3x3, 9 numbers row by row) and projection
+        matrix (3x4, 12 numbers, pixels), kept from an imported file and written back on export;
+        ``()`` when the file had none.
     """
 
     date: str | None = field(default_factory=_utc_now)
@@ -133,8 +137,15 @@ class CalibrationMeta:
     extrinsics_rms_px: float | None = None
     floor_errors_m: tuple[float, ...] = ()
     notes: str = ""
+    rectification: tuple[float, ...] = ()
+    projection: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        for name, count in (("rectification", 9), ("projection", 12)):
+            values = tuple(float(v) for v in getattr(self, name))
+            if values and (len(values) != count or not all(math.isfinite(v) for v in values)):
+                raise CalibrationError(f"{name}: must be {count} finite numbers, got {len(values)}")
+            object.__setattr__(self, name, values)
         if self.date is not None:
             if not isinstance(self.date, str):
                 raise CalibrationError("date: must be an ISO 8601 string")

@@ -31,6 +31,7 @@ from calibration.files import format_camera, load_camera_with_meta, save_camera
 from calibration.image_io import read_image_file
 from calibration.intrinsics import IntrinsicsOptions, IntrinsicsResult, calibrate_images, calibrate_views
 from calibration.meta import CalibrationMeta
+from calibration.ros_camera_info import format_camera_info, save_camera_info
 from calibration.stereo import relative_pose_from_images
 from calibration.views import VIDEO_SUFFIXES, capture_views, detect_all, image_files
 from flocklab.cli import CliError
@@ -59,8 +60,29 @@ def _progress(label: str, total: int) -> Progress:
     return Progress(total, label)
 
 
+def _finite(value: Any, where: str, bad: list[str]) -> Any:
+    """``value`` with every non-finite number replaced by ``None`` (JSON has none), noted in ``bad``."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        bad.append(f"{where} = {value}")
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v, f"{where}.{k}" if where else str(k), bad) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v, f"{where}[{i}]", bad) for i, v in enumerate(value)]
+    return value
+
+
 def _print_json(obj: dict[str, Any]) -> None:
-    print(json.dumps(obj, allow_nan=False, default=_json_default))
+    """Print ``obj`` as one JSON object; a non-finite figure becomes ``null`` and is named on stderr."""
+    bad: list[str] = []
+    clean = _finite(obj, "", bad)
+    if bad:
+        print(f"warning: not finite, written as null: {', '.join(bad)}", file=sys.stderr)
+    print(json.dumps(clean, allow_nan=False, default=_json_default))
 
 
 def _json_default(value: object) -> object:
@@ -383,4 +405,21 @@ def run_check(args: argparse.Namespace) -> int:
     for a in agreements:
         imgs = a["images"]
         print(f"agreement    {imgs[0]} + {imgs[1]}: {a['points']} points, rms {a['rms_mm']:.2f} mm, max {a['max_mm']:.2f} mm")  # type: ignore[index]
+    return 0
+
+
+# --------------------------------------------------------------------------------------- export
+def run_export(args: argparse.Namespace) -> int:
+    """``calibrate export --ros``: the intrinsics as ROS camera_info YAML."""
+    check_output(args.output, option="-o", inputs=[args.calibration], force=args.force)
+    model, meta = _load(args.calibration)
+    try:
+        text = format_camera_info(model, meta)
+    except CalibrationError as exc:
+        raise CliError(f"{args.calibration}: {exc}") from None
+    write_or_rescue(args.output, text, lambda: save_camera_info(args.output, model, meta), option="-o")
+    if args.json:
+        _print_json({"input": args.calibration, "output": args.output, "format": "ros camera_info"})
+    else:
+        print(f"wrote        {args.output} (ROS camera_info)")
     return 0

@@ -19,7 +19,14 @@ import argparse
 from collections.abc import Callable
 
 from calibration.boards import BOARD_KINDS
-from flocklab.commands._calibrate_steps import run_check, run_colours, run_extrinsics, run_intrinsics, run_stereo
+from flocklab.commands._calibrate_steps import (
+    run_check,
+    run_colours,
+    run_export,
+    run_extrinsics,
+    run_intrinsics,
+    run_stereo,
+)
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``calibrate`` sub-command and its own sub-commands."""
@@ -99,6 +106,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--min-margin", type=float, default=10.0, metavar="DEG",
                    help="warn about colour pairs whose hue margin is below DEG degrees (default 10)")
     _json_and_handler(p, run_colours)
+
+    p = sub.add_parser("export", help="write a calibration in another program's format (ROS camera_info)",
+                       description="Write a camera's intrinsics as ROS camera_info YAML, the layout "
+                       "camera_calibration_parsers and camera_info_manager read (the pose is left out).")
+    p.add_argument("calibration", metavar="CAM.yaml", help="the calibration file to export")
+    p.add_argument("--ros", action="store_true", required=True, help="ROS camera_info YAML (the only format)")
+    p.add_argument("-o", "--output", required=True, metavar="CAMERA_INFO.yaml", help="file to write")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
+    _json_and_handler(p, run_export)
 
     p = sub.add_parser("check", help="residuals and two-camera agreement of calibrations on new images",
                        description="With one calibration file: residuals on each image. With two: each "
