@@ -100,6 +100,8 @@ def _lines(text: str) -> list[_Line]:
             continue
         indent = len(raw) - len(stripped)
         if not started and indent == 0 and content.startswith("%"):
+            if not re.fullmatch(r"%YAML[: ]1\.[0-9]+", content):
+                raise YamlSubsetError(number, f"unknown directive {content[:20]!r} (only %YAML 1.x)")
             continue
         if indent == 0 and content == "---":
             if started or out:

@@ -205,6 +205,8 @@ class Dataset:
             lines = self.index_path.read_text(encoding="utf-8").splitlines()
         except OSError as exc:
             raise DatasetError(self.index_path, f"cannot read: {exc.strerror or exc}") from exc
+        except UnicodeDecodeError:
+            raise DatasetError(self.index_path, "not a text (UTF-8) file") from None
         for number, text in enumerate(lines, start=1):
             if not text.strip():
                 continue
@@ -251,6 +253,8 @@ def load_dataset(root: str | PathLike[str]) -> Dataset:
         text = index.read_text(encoding="utf-8")
     except OSError as exc:
         raise DatasetError(index, f"cannot read: {exc.strerror or exc} (is {root_p} a flocklab dataset?)") from exc
+    except UnicodeDecodeError:
+        raise DatasetError(index, "not a text (UTF-8) file") from None
     try:
         doc = parse(text)
     except YamlSubsetError as exc:

@@ -157,6 +157,8 @@ def load_markers(path: str | PathLike[str]) -> MarkerConfig:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise MarkerConfigError(p, "", f"cannot read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError:
+        raise MarkerConfigError(p, "", "not a text (UTF-8) file") from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
