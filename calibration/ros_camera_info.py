@@ -19,7 +19,7 @@ out. Units: pixels.
 >>> from calibration.ros_camera_info import format_camera_info
 >>> K = np.array([[800.0, 0.0, 511.5], [0.0, 800.0, 383.5], [0.0, 0.0, 1.0]])
 >>> text = format_camera_info(CameraModel(K, np.zeros(5), (1024, 768), name="cam0"))
->>> print(text.splitlines()[4])
+>>> print(text.splitlines()[6])
   data: [800.0, 0.0, 511.5, 0.0, 800.0, 383.5, 0.0, 0.0, 1.0]
 """
 

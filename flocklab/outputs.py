@@ -9,6 +9,8 @@ standard output, and the error says where.
 
 >>> import tempfile
 >>> from pathlib import Path
+>>> from flocklab.cli import CliError
+>>> from flocklab.outputs import check_output
 >>> folder = Path(tempfile.mkdtemp())
 >>> (folder / "left01.jpg").write_bytes(b"jpeg")
 4
