@@ -111,7 +111,6 @@ def test_video_file_and_image_folder_sources(tmp_path: Path, capsys: pytest.Capt
     ("argv", "needle"),
     [
         (["--source", __file__, __file__], "--calib"),  # existing files, no calibration
-        (["--source", "nonexist"], "--source"),  # a mistyped source is not blamed on --calib
         (["--source", "synthetic", "--ticks", "0"], "--ticks"),
         (["--source", "synthetic", "--robots", "31"], "--robots"),
         (["--source", "synthetic", "--calib", "nope.yaml"], "--calib"),
@@ -122,6 +121,12 @@ def test_operator_errors_exit_2_with_one_line(argv: list[str], needle: str, caps
     assert main(["track", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1
+
+
+def test_a_mistyped_source_is_not_blamed_on_calib(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["track", "--source", "nonexist"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("flocklab track: error: --source: nonexist: no such") and "--calib" not in err
 
 
 def test_missing_files_and_cameras(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
