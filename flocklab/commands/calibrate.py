@@ -19,7 +19,14 @@ import argparse
 from collections.abc import Callable
 
 from calibration.boards import BOARD_KINDS
-from flocklab.commands._calibrate_steps import run_check, run_colours, run_extrinsics, run_intrinsics, run_stereo
+from flocklab.commands._calibrate_steps import (
+    run_check,
+    run_colours,
+    run_export,
+    run_extrinsics,
+    run_intrinsics,
+    run_stereo,
+)
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``calibrate`` sub-command and its own sub-commands."""
@@ -39,6 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "or a video file (.avi, .mp4, ...) read like a live camera")
     _board_options(p, required=True)
     p.add_argument("-o", "--output", required=True, metavar="CAM.yaml", help="calibration file to write")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--name", help="camera name stored in the file (default: the output file's stem)")
     p.add_argument("--fix-aspect-ratio", action="store_true", help="keep fx/fy fixed (at 1)")
     p.add_argument("--fix-principal-point", nargs="?", const="centre", metavar="CX,CY",
@@ -72,6 +80,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--hold-out", metavar="ID,ID", help="marker ids left out of the fit to measure the floor "
                    "error (default: leave each marker out in turn)")
     p.add_argument("-o", "--output", required=True, metavar="CAM.yaml", help="calibration file to write (may be the input)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file other than the input")
     _json_and_handler(p, run_extrinsics)
 
     p = sub.add_parser("stereo", help="the pose of camera 1 relative to camera 0 from image pairs of a board",
@@ -82,7 +91,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--images0", nargs="+", required=True, metavar="IMAGE", help="camera 0's images (or a folder), in pair order")
     p.add_argument("--images1", nargs="+", required=True, metavar="IMAGE", help="camera 1's images (or a folder), in pair order")
     _board_options(p, required=True)
-    p.add_argument("-o", "--output", metavar="CAM1.yaml", help="write camera 1 with its pose in camera 0's frame")
+    p.add_argument("-o", "--output", metavar="CAM1.yaml", help="write camera 1 with its pose in camera 0's frame (may be CAM1.yaml)")
+    p.add_argument("--force", action="store_true", help="replace an existing output file other than CAM1.yaml")
     _json_and_handler(p, run_stereo)
 
     p = sub.add_parser("colours", help="marker colour thresholds from declared regions of an image",
@@ -92,9 +102,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--regions", required=True, metavar="REGIONS.toml",
                    help='TOML file: [regions] red = ["circle:CX,CY,R", "box:X,Y,W,H"] (pixels)')
     p.add_argument("-o", "--output", required=True, metavar="COLOURS.toml", help="colour file to write")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
     p.add_argument("--min-margin", type=float, default=10.0, metavar="DEG",
                    help="warn about colour pairs whose hue margin is below DEG degrees (default 10)")
     _json_and_handler(p, run_colours)
+
+    p = sub.add_parser("export", help="write a calibration in another program's format (ROS camera_info)",
+                       description="Write a camera's intrinsics as ROS camera_info YAML, the layout "
+                       "camera_calibration_parsers and camera_info_manager read (the pose is left out).")
+    p.add_argument("calibration", metavar="CAM.yaml", help="the calibration file to export")
+    p.add_argument("--ros", action="store_true", required=True, help="ROS camera_info YAML (the only format)")
+    p.add_argument("-o", "--output", required=True, metavar="CAMERA_INFO.yaml", help="file to write")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
+    _json_and_handler(p, run_export)
 
     p = sub.add_parser("check", help="residuals and two-camera agreement of calibrations on new images",
                        description="With one calibration file: residuals on each image. With two: each "
