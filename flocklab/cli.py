@@ -14,6 +14,7 @@ import argparse
 import importlib
 import os
 import pkgutil
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -96,7 +97,15 @@ def _silence_stdout() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the process exit code."""
     try:
-        parser = build_parser()  # imports every command: numpy, OpenCV... (a second or so)
+        # Building the parser imports every command: numpy, OpenCV... (a second or so). A Ctrl-C
+        # inside a C extension's import comes out as an ImportError with a traceback (numpy's
+        # "could not import module datetime"), so SIGINT waits until the imports are done and
+        # then interrupts here, where it is caught.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            parser = build_parser()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         args = parser.parse_args(argv)
     except KeyboardInterrupt:
         print("flocklab: interrupted", file=sys.stderr)
