@@ -129,3 +129,28 @@ def test_demo_streams_to_a_live_viewer_on_this_machine_only(tmp_path: Path) -> N
         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True)
     assert f"rerun+http://127.0.0.1:{port}/proxy" in out.stderr
     assert json.loads(out.stdout)["stop_confirmed"]
+
+
+@pytest.mark.parametrize(("sig", "stopped_by"), [("SIGTERM", "signal"), ("SIGINT", "interrupt")])
+def test_a_signal_ends_the_run_with_every_robot_confirmed_stopped(sig: str, stopped_by: str, tmp_path: Path,
+                                                                  spawn) -> None:  # noqa: ANN001
+    """SIGTERM (a service manager, ``kill``) or Ctrl-C mid-run: the loop stops, every robot answers
+    its ``D,0,0``, the recording is closed and the summary still comes out."""
+    import signal
+    import time
+
+    record = tmp_path / "demo.mcap"
+    proc = spawn([sys.executable, "-m", "flocklab", "demo", "--seconds", "120", "--json", "--record", str(record)],
+                 cwd=ROOT)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (record.exists() and record.stat().st_size > 20_000):
+        time.sleep(0.1)  # the run is under way: ticks are being recorded
+    assert proc.poll() is None, proc.stderr.read()
+    proc.send_signal(getattr(signal, sig))
+    out, err = proc.communicate(timeout=120)
+    data = json.loads(out)
+    assert data["stopped_by"] == stopped_by and data["stop_confirmed"], err
+    assert data["robots_stopped"] == [1, 2, 3, 4, 5, 6, 7]
+    run = RunLog.open(record)
+    assert run.torn is None  # closed cleanly, not cut
+    assert any("every robot confirmed" in m["text"] for _, _, _, m in run.messages([schema.EVENTS]))
