@@ -94,6 +94,15 @@ def test_faults_the_run_goes_on_the_affected_robots_stop_and_every_robot_ends_st
             c = msgs[schema.COMMANDS][0]
             stopped_while_hidden.append(c["wheels"][c["ids"].index(5)] == [0, 0])
     assert stopped_while_hidden and all(stopped_while_hidden)
+    # robot 5 is controlled again once seen, and robot 3's link comes back to health
+    stale5 = kinds.index(("stale", 5))
+    assert ("control", 5) in kinds[stale5:]
+    health3 = [m["health"][m["ids"].index(3)] for _, _, _, m in run.messages([schema.LINKS])]
+    bad = [k for k, h in enumerate(health3) if h != "ok"]
+    assert bad and "ok" in health3[bad[-1]:], health3  # it went bad, and was ok again afterwards
+    # and it was driven again (not only stopped) after its link came back
+    back = [m["wheels"][m["ids"].index(3)] for _, t, _, m in run.messages([schema.COMMANDS]) if t > 6.0]
+    assert any(w != [0, 0] for w in back)
 
 
 @pytest.mark.slow
