@@ -305,17 +305,17 @@ def _codes(
         slot = col - offset  # which lattice slot lands in this column
         is_rv = rv_active & (slot == n_lat)
         kind = np.where(is_rv, TaskKind.RENDEZVOUS, TaskKind.NONE)
-        own[:, col] = np.where(is_rv[:, None], rv_vel, 0.0)
+        own[is_rv, col] = rv_vel[is_rv]
         target = np.full(n, -1, dtype=np.int64)
         for s in range(min(k, col + 1)):
             here = (slot == s) & (s < n_lat)
             kind = np.where(here, TaskKind.LATTICE, kind)
             target = np.where(here, lat_index[:, s], target)
-            own[:, col] = np.where(here[:, None], lat_vel[:, s], own[:, col])
+            own[here, col] = lat_vel[here, s]
         if col == 0:
             kind = np.where(obs_active, TaskKind.OBSTACLE, kind)
             target = np.where(obs_active, obs_index, target)
-            own[:, col] = np.where(obs_active[:, None], obs_vel, own[:, col])
+            own[obs_active, col] = obs_vel[obs_active]
         columns_kind.append(kind)
         columns_target.append(target)
     return (
