@@ -1,10 +1,13 @@
 """The lab's control step: one NSB controller per robot, each given only its local view.
 
-As the paper's lab does on one PC (Sec. V-A), every robot's controller is its own
-:class:`control.controller.NSBController`, fed with :func:`control.local_view.sense` built from
-the tracker's poses: its own position, the robots strictly within ``r``, the rendez-vous point
-and the obstacles in range. The per-robot law is used (not the vectorised fleet controller):
-at 7 to 30 robots it costs a few milliseconds per vision tick.
+As the paper's lab does on one PC (Sec. V-A), every robot's controller sees only its local view
+built from the tracker's poses: its own position, the robots strictly within ``r``, the
+rendez-vous point and the obstacles in range. The law is evaluated for all robots at once by
+:class:`control.NSBFleetController`, which equals the per-robot law
+(:class:`control.controller.NSBController` on :func:`control.local_view.sense`, the readable
+reference; ``tests/test_fleet.py`` keeps the two equal) and whose row ``i`` depends on robot
+``i``'s local view only. At 30 robots it takes a fraction of a millisecond where the per-robot
+Python loop took several, time the vision tick and the command ticker need.
 
 Who is in the views: the *known* robots, those the controller is given a position for. A robot
 seen recently enough (``active``) is controlled; a robot that went stale is commanded to stop and
@@ -26,9 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from control.controller import NSBController
+from control.fleet import NSBFleetController
 from control.interface import Obstacles, Rendezvous, TaskKind
-from control.local_view import sense
 from control.params import NSBParams
 from control.vehicles import Vehicle
 
@@ -126,7 +128,7 @@ class LocalControl:
         self.vehicle = vehicle
         self.rendezvous = rendezvous
         self.obstacles = obstacles if obstacles is not None else Obstacles.none(2)
-        self.controllers = {int(i): NSBController(params) for i in self.fleet_ids}
+        self.law = NSBFleetController(params)
         self._row = {int(i): k for k, i in enumerate(self.fleet_ids)}
 
     def step(self, inp: ControlInput, carry: np.ndarray) -> ControlStep:
@@ -143,20 +145,20 @@ class LocalControl:
         tasks = np.full((k, 2), int(TaskKind.NONE), dtype=np.int8)
         targets = np.full((k, 2), -1, dtype=np.int32)
         own = np.zeros((k, 2, 2))
-        rows, known_rows, u = [], [], []
+        rows, known_rows = [], []
         for j in range(k):
             rid = int(inp.ids[j])
-            if not inp.active[j] or rid not in self._row:
-                continue
-            view = sense(j, inp.xy, inp.t, self.rendezvous, self.obstacles, self.params.r)
-            out = self.controllers[rid].command(view)
-            tasks[j], targets[j], own[j] = out.tasks, out.targets, out.task_velocities
-            rows.append(self._row[rid])
-            known_rows.append(j)
-            u.append(out.velocity)
+            if inp.active[j] and rid in self._row:
+                rows.append(self._row[rid])
+                known_rows.append(j)
         if rows:
+            # Every known robot is a neighbour (a stale one where it was last seen); the rows of
+            # the robots not controlled this tick are not used.
+            out = self.law.step(inp.xy, np.zeros_like(inp.xy), inp.t, self.rendezvous, self.obstacles)
+            j = np.array(known_rows)
+            tasks[j], targets[j], own[j] = out.tasks[j], out.targets[j], out.task_velocities[j]
             r = np.array(rows)
-            vel = np.array(u, dtype=float)
+            vel = out.velocity[j]
             cmd, c, w = self.vehicle.command(vel, inp.theta[np.array(known_rows)], carry[r])
             velocity[r], command[r], new_carry[r] = vel, cmd, c
             wheels[r] = np.asarray(w, dtype=np.int64)

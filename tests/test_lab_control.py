@@ -1,0 +1,42 @@
+"""The lab's control step: the robots' commands equal the per-robot law on each one's local view."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from control.controller import NSBController
+from control.interface import Obstacles, Rendezvous
+from control.local_view import sense
+from control.params import NSBParams
+from control.vehicles import Unicycle
+from flocklab.lab_control import ControlInput, LocalControl
+from robots.model import KheperaModel
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 12), seed=st.integers(0, 2**32 - 1), spread=st.sampled_from([0.3, 0.6, 1.2]),
+       obstacle=st.booleans())
+def test_each_controlled_robot_gets_the_per_robot_law_on_its_own_local_view(
+        n: int, seed: int, spread: float, obstacle: bool) -> None:
+    rng = np.random.default_rng(seed)
+    ids = np.arange(1, n + 1) * 2  # ids are not rows
+    xy = rng.random((n, 2)) * spread
+    active = rng.random(n) < 0.7
+    params = NSBParams()
+    rendezvous = Rendezvous(np.array([0.1, 0.2]))
+    obstacles = Obstacles(np.array([[0.2, 0.2]]), np.array([0.08])) if obstacle else Obstacles.none(2)
+    vehicle = Unicycle(KheperaModel())
+    control = LocalControl(ids, params, vehicle, rendezvous=rendezvous, obstacles=obstacles)
+    inp = ControlInput(1.5, ids, xy, rng.uniform(-np.pi, np.pi, n), active)
+    step = control.step(inp, np.zeros((n, 2)))
+    robot = NSBController(params)
+    for j in range(n):
+        if not active[j]:
+            assert not step.controlled[j] and not step.wheels[j].any()
+            continue
+        expected = robot.command(sense(j, xy, 1.5, rendezvous, obstacles, params.r))
+        np.testing.assert_allclose(step.velocity[j], expected.velocity, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(step.tasks[j], expected.tasks)
+        np.testing.assert_array_equal(step.targets[j], expected.targets)
