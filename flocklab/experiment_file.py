@@ -53,6 +53,7 @@ from flocklab.toml_fields import (
     resolve_file,
     robot_model,
     table,
+    tables,
     vector,
     wrap,
 )
@@ -180,16 +181,11 @@ def _build(data: Mapping[str, Any], path: Path) -> Experiment:
 
 
 def _robots(items: Any) -> tuple[RobotSpec, ...]:
-    if not isinstance(items, list) or not items:
-        raise ConfigError("field 'robots' must be an array of tables ([[robots]]) with at least one robot")
     robots: list[RobotSpec] = []
     seen_ids: dict[int, str] = {}
     seen_ports: dict[str, str] = {}
-    for k, item in enumerate(items):
-        prefix = f"robots[{k}]."
-        if not isinstance(item, Mapping):
-            raise ConfigError(f"field 'robots[{k}]' must be a table")
-        known(item, {"id", "ids", "port", "emulated", "simulated"}, prefix)
+    names = {"id", "ids", "port", "emulated", "simulated"}
+    for k, prefix, item in tables(items, "robots", names, at_least_one="robot"):
         ways = [key for key in ("port", "emulated", "simulated") if key in item]
         if len(ways) != 1:
             raise ConfigError(f"field 'robots[{k}]' needs exactly one of port, emulated = true, simulated = true"
@@ -234,15 +230,9 @@ def _robots(items: Any) -> tuple[RobotSpec, ...]:
 
 
 def _cameras(items: Any, base: Path, robot_kind: str) -> tuple[CameraSpec, ...]:
-    if not isinstance(items, list) or not items:
-        raise ConfigError("field 'cameras' must be an array of tables ([[cameras]]) with at least one camera")
     rig = {c.name: c for c in synthetic_rig()}
     cameras: list[CameraSpec] = []
-    for k, item in enumerate(items):
-        prefix = f"cameras[{k}]."
-        if not isinstance(item, Mapping):
-            raise ConfigError(f"field 'cameras[{k}]' must be a table")
-        known(item, _CAMERA, prefix)
+    for k, prefix, item in tables(items, "cameras", _CAMERA, at_least_one="camera"):
         ways = [key for key in CAMERA_SOURCES if key in item]
         if len(ways) != 1:
             raise ConfigError(f"field 'cameras[{k}]' needs exactly one source: device, file or synthetic = true"
@@ -411,14 +401,8 @@ def _rendezvous(values: Mapping[str, Any]) -> tuple[tuple[float, float] | None, 
 
 
 def _obstacles(items: Any) -> tuple[ObstacleSpec, ...]:
-    if not isinstance(items, list):
-        raise ConfigError("field 'obstacles' must be an array of tables ([[obstacles]])")
     out = []
-    for k, item in enumerate(items):
-        prefix = f"obstacles[{k}]."
-        if not isinstance(item, Mapping):
-            raise ConfigError(f"field 'obstacles[{k}]' must be a table")
-        known(item, {"centre", "radius", "margin"}, prefix)
+    for _, prefix, item in tables(items, "obstacles", {"centre", "radius", "margin"}):
         centre = _point(item, "centre", prefix, None)
         if centre is None:
             raise ConfigError(f"field '{prefix}centre' is missing")

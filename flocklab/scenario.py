@@ -26,7 +26,18 @@ from control.params import NSBParams
 from control.placement import random_headings, random_start
 from control.simulator import Mission, RunSummary, Tick, simulate
 from control.vehicles import HeadingMode, SingleIntegrator, Unicycle, Vehicle
-from flocklab.toml_fields import ROBOT_FIELDS, builtin_files, get, known, read_toml, resolve_file, robot_model, vector, wrap
+from flocklab.toml_fields import (
+    ROBOT_FIELDS,
+    builtin_files,
+    get,
+    known,
+    read_toml,
+    resolve_file,
+    robot_model,
+    tables,
+    vector,
+    wrap,
+)
 from robots.model import KheperaModel
 
 VEHICLES = ("integrator", "unicycle")
@@ -343,14 +354,8 @@ def from_mapping(data: Mapping[str, Any], default_name: str = "scenario") -> Sce
 
 
 def _obstacles(items: Any) -> tuple[Obstacle, ...]:
-    if not isinstance(items, list):
-        raise ConfigError("field 'obstacles' must be an array of tables ([[obstacles]])")
     out = []
-    for k, item in enumerate(items):
-        prefix = f"obstacles[{k}]."
-        if not isinstance(item, Mapping):
-            raise ConfigError(f"field 'obstacles[{k}]' must be a table")
-        known(item, {"centre", "radius"}, prefix)
+    for _, prefix, item in tables(items, "obstacles", {"centre", "radius"}):
         centre = vector(item, "centre", prefix, None)
         if centre is None:
             raise ConfigError(f"field '{prefix}centre' is missing")

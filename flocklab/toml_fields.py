@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -69,6 +69,21 @@ def known(values: Mapping[str, Any], names: set[str], prefix: str) -> None:
     unknown = sorted(set(values) - names)
     if unknown:
         raise ConfigError(f"unknown field '{prefix}{unknown[0]}' (known: {', '.join(sorted(names))})")
+
+
+def tables(items: Any, key: str, names: set[str], *, at_least_one: str | None = None
+           ) -> Iterator[tuple[int, str, Mapping[str, Any]]]:
+    """The entries of the array of tables ``key`` (``[[key]]``): ``(index, prefix, entry)`` each,
+    its keys checked against ``names``. ``at_least_one`` names the entries when one is required."""
+    if not isinstance(items, list) or (at_least_one is not None and not items):
+        more = f" with at least one {at_least_one}" if at_least_one is not None else ""
+        raise ConfigError(f"field '{key}' must be an array of tables ([[{key}]]){more}")
+    for k, item in enumerate(items):
+        if not isinstance(item, Mapping):
+            raise ConfigError(f"field '{key}[{k}]' must be a table")
+        prefix = f"{key}[{k}]."
+        known(item, names, prefix)
+        yield k, prefix, item
 
 
 def table(data: Mapping[str, Any], key: str, names: set[str], prefix: str = "") -> Mapping[str, Any]:
