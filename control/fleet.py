@@ -216,9 +216,9 @@ class NSBFleetController:
                 n_lat[sel] = n_keep
                 rv_active[sel] = rv_keep
 
+        lat_own = np.stack([np.column_stack(v) for v in lat_vels], axis=1)  # (n, k, dim); k >= 1
         tasks, targets, own = _codes(obs_active, obs_index, n_lat, nb.indices, rv_active, dim,
-                                     velocities=(obs_vel, np.stack([np.column_stack(v) for v in lat_vels], axis=1)
-                                                 if k else np.zeros((n, 0, dim)), np.column_stack(rv_vel)))
+                                     velocities=(obs_vel, lat_own, np.column_stack(rv_vel)))
         return ControlOutput(velocity=np.column_stack(u), tasks=tasks, targets=targets, task_velocities=own)
 
     def _lattice_slot(self, p: Vec, other: np.ndarray, active: np.ndarray) -> tuple[Vec, Vec]:
