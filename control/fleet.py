@@ -126,16 +126,21 @@ class NSBFleetController:
     """:class:`control.interface.FleetController` for NSB flocking, vectorised over robots.
 
     Stateless: each :meth:`step` depends only on its arguments. Neighbour velocities are not used
-    (the NSB tasks need positions only).
+    (the NSB tasks need positions only). Each output carries the r-graph of the positions it was
+    given (``ControlOutput.pairs``), so that metrics of the same positions need not search again.
 
     Parameters
     ----------
     params:
         Controller parameters, shared by every robot.
+    task_velocities:
+        Fill ``ControlOutput.task_velocities`` (what a recorder logs). Without them (a run that
+        is only summarised) a tick is about 15 % cheaper and the field is the empty default.
     """
 
-    def __init__(self, params: NSBParams) -> None:
+    def __init__(self, params: NSBParams, *, task_velocities: bool = True) -> None:
         self.params = params
+        self.task_velocities = task_velocities
 
     @np.errstate(under="ignore")
     def step(
@@ -216,10 +221,15 @@ class NSBFleetController:
                 n_lat[sel] = n_keep
                 rv_active[sel] = rv_keep
 
-        lat_own = np.stack([np.column_stack(v) for v in lat_vels], axis=1)  # (n, k, dim); k >= 1
+        own = None
+        if self.task_velocities:
+            lat_own = np.stack([np.column_stack(v) for v in lat_vels], axis=1)  # (n, k, dim); k >= 1
+            own = (obs_vel, lat_own, np.column_stack(rv_vel))
         tasks, targets, own = _codes(obs_active, obs_index, n_lat, nb.indices, rv_active, dim,
-                                     velocities=(obs_vel, lat_own, np.column_stack(rv_vel)))
-        return ControlOutput(velocity=np.column_stack(u), tasks=tasks, targets=targets, task_velocities=own)
+                                     velocities=own)
+        extra = {} if own is None else {"task_velocities": own}
+        return ControlOutput(velocity=np.column_stack(u), tasks=tasks, targets=targets, pairs=nb.pairs,
+                             **extra)
 
     def _lattice_slot(self, p: Vec, other: np.ndarray, active: np.ndarray) -> tuple[Vec, Vec]:
         """Unit rows ``p^_ij`` and CLIK velocities of one lattice slot for all robots.
@@ -290,32 +300,35 @@ def _codes(
     rv_active: np.ndarray,
     dim: int,
     *,
-    velocities: tuple[np.ndarray, np.ndarray, np.ndarray],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    velocities: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """``(n, dim)`` task codes and targets in priority order: obstacle, ``n_lat`` lattice tasks
     toward the first neighbours of ``lat_index``, rendez-vous; and ``(n, dim, dim)`` each task's own
     velocity, from ``velocities`` = (obstacle ``(n, dim)``, lattice slots ``(n, k, dim)``,
-    rendez-vous ``(n, dim)``)."""
-    obs_vel, lat_vel, rv_vel = velocities
+    rendez-vous ``(n, dim)``), or ``None`` without ``velocities``."""
     n, k = lat_index.shape
     offset = obs_active.astype(np.int64)
     columns_kind, columns_target = [], []
-    own = np.zeros((n, dim, dim))
+    own = None if velocities is None else np.zeros((n, dim, dim))
+    obs_vel, lat_vel, rv_vel = (None, None, None) if velocities is None else velocities
     for col in range(dim):
         slot = col - offset  # which lattice slot lands in this column
         is_rv = rv_active & (slot == n_lat)
         kind = np.where(is_rv, TaskKind.RENDEZVOUS, TaskKind.NONE)
-        own[is_rv, col] = rv_vel[is_rv]
+        if own is not None:
+            own[is_rv, col] = rv_vel[is_rv]
         target = np.full(n, -1, dtype=np.int64)
         for s in range(min(k, col + 1)):
             here = (slot == s) & (s < n_lat)
             kind = np.where(here, TaskKind.LATTICE, kind)
             target = np.where(here, lat_index[:, s], target)
-            own[here, col] = lat_vel[here, s]
+            if own is not None:
+                own[here, col] = lat_vel[here, s]
         if col == 0:
             kind = np.where(obs_active, TaskKind.OBSTACLE, kind)
             target = np.where(obs_active, obs_index, target)
-            own[obs_active, col] = obs_vel[obs_active]
+            if own is not None:
+                own[obs_active, col] = obs_vel[obs_active]
         columns_kind.append(kind)
         columns_target.append(target)
     return (

@@ -8,9 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from control.neighbours import RangePairs
 
 
 class TaskKind(IntEnum):
@@ -82,13 +85,20 @@ class ControlOutput:
         lattice task, the obstacle index for an obstacle task, -1 otherwise.
     task_velocities:
         ``(N, K, l)`` each active task's own CLIK velocity ``u_k`` (eq. 8), world frame, m/s,
-        before the null-space composition of eq. (9); zeros where ``tasks`` is ``NONE``.
+        before the null-space composition of eq. (9); zeros where ``tasks`` is ``NONE``. Empty
+        ``(0, 0, 0)`` when the controller does not fill them (Olfati-Saber, or an NSB controller
+        built without them).
+    pairs:
+        The r-graph of the positions given to ``step``, when the controller found it on the way
+        (the NSB controller's neighbour grid), else ``None``: the simulator's metrics reuse it
+        when the true positions are the measured ones.
     """
 
     velocity: np.ndarray
     tasks: np.ndarray = field(default_factory=lambda: np.empty((0, 0), dtype=np.int8))
     targets: np.ndarray = field(default_factory=lambda: np.empty((0, 0), dtype=np.int32))
     task_velocities: np.ndarray = field(default_factory=lambda: np.empty((0, 0, 0)))
+    pairs: RangePairs | None = None
 
 
 class FleetController(Protocol):

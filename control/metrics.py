@@ -12,6 +12,10 @@ The double sum runs over ordered pairs, so every undirected edge counts twice; `
 the undirected graph, i.e. the number of undirected edges (Olfati-Saber's convention, which the paper
 inherits). Hence ``E = 2 * sum_edges (len - d)^2 / (n_edges + 1)``, about twice the mean squared edge
 deviation: the stricter of the two readings.
+
+The pairs closer than ``r`` come from the uniform grid of :mod:`control.neighbours` (cost linear in
+N at a given density); :func:`measure` can take the r-graph a controller already found on the same
+positions (``ControlOutput.pairs``) instead of searching again.
 """
 
 from __future__ import annotations
@@ -19,26 +23,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_array
+from scipy.sparse import csr_array
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-def edges(positions: np.ndarray, r: float) -> np.ndarray:
-    """Undirected edges of the r-graph as an ``(E, 2)`` int array of ``i < j``, sorted.
+from control.errors import ControlError
+from control.neighbours import RangePairs, edges_within, pairs_within
 
-    Found with a KD-tree, so the cost grows as ``N log N``, not ``N^2``.
-    """
+
+def edges(positions: np.ndarray, r: float) -> np.ndarray:
+    """Undirected edges of the r-graph as an ``(E, 2)`` int array of ``i < j``, sorted."""
     p = np.asarray(positions, dtype=float)
     if len(p) < 2:
         return np.empty((0, 2), dtype=np.intp)
-    pairs = cKDTree(p).query_pairs(r, output_type="ndarray")
-    if len(pairs) == 0:
-        return np.empty((0, 2), dtype=np.intp)
-    pairs = np.sort(pairs, axis=1)
-    diff = p[pairs[:, 0]] - p[pairs[:, 1]]
-    pairs = pairs[np.sum(diff * diff, axis=1) < r * r]
-    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-    return pairs[order].astype(np.intp)
+    return edges_within(p, r)[0].astype(np.intp)
 
 
 def edge_lengths(positions: np.ndarray, edge_list: np.ndarray) -> np.ndarray:
@@ -65,15 +63,33 @@ def lattice_tolerance(positions: np.ndarray, d: float, r: float) -> float:
     return float(np.max(np.abs(edge_lengths(positions, e) - d)))
 
 
+def _graph(pairs: RangePairs) -> csr_array:
+    """The r-graph in the grid's sorted index space as a CSR matrix of the pairs ``a -> b``
+    (``a`` is non-decreasing: the rows are ready without a sort)."""
+    n = len(pairs.order)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(pairs.a, minlength=n), out=indptr[1:])
+    return csr_array((np.ones(len(pairs.a), dtype=np.int8), pairs.b, indptr), shape=(n, n))
+
+
 def components(positions: np.ndarray, r: float) -> tuple[int, np.ndarray]:
-    """Connected components of the r-graph: their number and the ``(N,)`` label of each robot."""
-    n = len(positions)
+    """Connected components of the r-graph: their number and the ``(N,)`` label of each robot.
+
+    Labels number the components in the order of their lowest robot index (robot 0 is in 0).
+    """
+    p = np.asarray(positions, dtype=float)
+    n = len(p)
     if n == 0:
         return 0, np.empty((0,), dtype=np.int32)
-    e = edges(positions, r)
-    graph = coo_array((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-    count, labels = connected_components(graph, directed=False)
-    return int(count), labels.astype(np.int32)
+    pairs = pairs_within(p, r)
+    count, sorted_labels = connected_components(_graph(pairs), directed=False)
+    labels = np.empty(n, dtype=np.int64)
+    labels[pairs.order] = sorted_labels
+    first = np.full(count, n, dtype=np.int64)
+    np.minimum.at(first, labels, np.arange(n))
+    rank = np.empty(count, dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(count)
+    return int(count), rank[labels].astype(np.int32)
 
 
 def min_distance(positions: np.ndarray) -> float:
@@ -163,35 +179,55 @@ class FlockMetrics:
 
 
 def measure(
-    positions: np.ndarray, d: float, r: float, rendezvous: np.ndarray | None = None
+    positions: np.ndarray,
+    d: float,
+    r: float,
+    rendezvous: np.ndarray | None = None,
+    *,
+    pairs: RangePairs | None = None,
 ) -> FlockMetrics:
-    """All metrics of a configuration, sharing one neighbour search.
+    """All metrics of a configuration, from one r-graph.
 
     Parameters
     ----------
     positions:
-        ``(N, l)`` world positions, m.
+        ``(N, l)`` world positions, m (``l`` = 2 or 3).
     d, r:
         Lattice scale and interaction range, m.
     rendezvous:
         ``(l,)`` rendez-vous point, m, or ``None``.
+    pairs:
+        The r-graph of exactly these positions with this ``r`` (``ControlOutput.pairs`` of a
+        controller that was given them), or ``None`` to find it here.
+
+    The closest pair lies in the r-graph whenever it has an edge; only a fleet where no robot
+    sees another falls back to a KD-tree for :attr:`FlockMetrics.min_distance`.
     """
     p = np.asarray(positions, dtype=float)
     n = len(p)
-    e = edges(p, r)
-    dev = edge_lengths(p, e) - d
-    energy = float(2.0 * np.sum(dev**2) / (len(e) + 1))
-    if n:
-        graph = coo_array((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-        count = int(connected_components(graph, directed=False)[0])
-    else:
-        count = 0
+    if n < 2:
+        return FlockMetrics(
+            deviation_energy=0.0, deviation_energy_normalized=0.0, delta=0.0, edges=0,
+            components=n, min_distance=float("inf"),
+            centroid_to_rendezvous=None if rendezvous is None or n == 0 else centroid_distance(p, rendezvous),
+        )
+    if pairs is None:
+        pairs = pairs_within(p, r)
+    elif pairs.r != r or len(pairs.order) != n:
+        raise ControlError(f"the r-graph handed to the metrics is of {len(pairs.order)} robots and r = "
+                           f"{pairs.r} m, not of these {n} robots and r = {r} m")
+    # Summed in the order of the sorted edge list (i, j), so E is the same to the last bit
+    # whatever order the grid found the pairs in.
+    d2 = pairs.squared_distances[pairs.edge_order()]
+    dev = np.sqrt(d2) - d
+    energy = float(2.0 * np.sum(dev**2) / (len(dev) + 1))
+    count = int(connected_components(_graph(pairs), directed=False, return_labels=False))
     return FlockMetrics(
         deviation_energy=energy,
         deviation_energy_normalized=energy / d**2,
-        delta=float(np.max(np.abs(dev))) if len(e) else 0.0,
-        edges=int(len(e)),
+        delta=float(np.max(np.abs(dev))) if len(dev) else 0.0,
+        edges=int(len(dev)),
         components=count,
-        min_distance=min_distance(p),
-        centroid_to_rendezvous=None if rendezvous is None or n == 0 else centroid_distance(p, rendezvous),
+        min_distance=float(np.sqrt(d2.min())) if len(d2) else min_distance(p),
+        centroid_to_rendezvous=None if rendezvous is None else centroid_distance(p, rendezvous),
     )

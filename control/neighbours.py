@@ -35,6 +35,51 @@ _CHUNK_PAIRS = 65536
 
 
 @dataclass(frozen=True)
+class RangePairs:
+    """Every unordered pair of robots strictly within ``r``, once: the r-graph as the grid found it.
+
+    Pairs are held in the grid's cell-sorted index space (where both ends are close in memory);
+    ``order`` maps it back to the callers' robot indices.
+
+    Attributes
+    ----------
+    r:
+        The range, m.
+    order:
+        ``(N,)`` int64: sorted position -> robot index.
+    a, b:
+        ``(P,)`` int64 sorted positions of each pair's two ends, ``a < b``, ``a`` non-decreasing.
+    squared_distances:
+        ``(P,)`` ``squared_norm(p_i - p_j)`` of each pair, m^2 (``< r * r``).
+    """
+
+    r: float
+    order: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    squared_distances: np.ndarray
+
+    def _ends(self) -> tuple[np.ndarray, np.ndarray]:
+        i, j = self.order[self.a], self.order[self.b]
+        return np.minimum(i, j), np.maximum(i, j)
+
+    def edge_order(self) -> np.ndarray:
+        """``(P,)`` the permutation of the pairs that sorts them as edges ``(i < j)`` by ``i``
+        then ``j`` (robot indices)."""
+        lo, hi = self._ends()
+        # One int64 key per edge (unique, so any sort gives the same order): ten times faster
+        # than a lexsort of the two columns. N^2 stays below 2^63 up to N = 3e9.
+        return np.argsort(lo * len(self.order) + hi)
+
+    def edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(E, 2)`` int64 robot indices ``i < j`` sorted by ``i`` then ``j``, and the ``(E,)``
+        squared distances (m^2) in that order."""
+        sort = self.edge_order()
+        lo, hi = self._ends()
+        return np.stack([lo[sort], hi[sort]], axis=1), self.squared_distances[sort]
+
+
+@dataclass(frozen=True)
 class Neighbours:
     """The ``k`` nearest neighbours within ``r`` of every robot.
 
@@ -47,11 +92,14 @@ class Neighbours:
         ``(N, k)`` their squared distances, m^2, padded with ``inf``.
     counts:
         ``(N,)`` int64 number of robots strictly within ``r`` (all of them, not capped at ``k``).
+    pairs:
+        The r-graph they were picked from (for the metrics of the same positions).
     """
 
     indices: np.ndarray
     squared_distances: np.ndarray
     counts: np.ndarray
+    pairs: RangePairs
 
 
 def _check(positions: np.ndarray, r: float) -> np.ndarray:
@@ -141,6 +189,24 @@ def _grid_pairs(
     return order, a, b, d2
 
 
+def pairs_within(positions: np.ndarray, r: float) -> RangePairs:
+    """Every unordered pair of robots strictly closer than ``r``, once, found on the grid.
+
+    Parameters
+    ----------
+    positions:
+        ``(N, l)`` positions, m, ``l`` = 2 or 3.
+    r:
+        Range, m.
+    """
+    positions = _check(positions, r)
+    if positions.shape[0] == 0:
+        empty = np.empty(0, dtype=np.int64)
+        return RangePairs(float(r), empty, empty, empty, np.empty(0))
+    order, a, b, d2 = _grid_pairs(positions, r)
+    return RangePairs(float(r), order, a, b, d2)
+
+
 def edges_within(positions: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
     """The edges of the paper's r-graph (Sec. II): pairs strictly closer than ``r``.
 
@@ -158,14 +224,7 @@ def edges_within(positions: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarra
     d2:
         ``(E,)`` squared distances ``squared_norm(p_i - p_j)``, m^2.
     """
-    positions = _check(positions, r)
-    if positions.shape[0] == 0:
-        return np.empty((0, 2), dtype=np.int64), np.empty(0)
-    order, a, b, d2 = _grid_pairs(positions, r)
-    i, j = order[a], order[b]
-    edges = np.stack([np.minimum(i, j), np.maximum(i, j)], axis=1)
-    sort = np.lexsort((edges[:, 1], edges[:, 0]))
-    return edges[sort], d2[sort]
+    return pairs_within(positions, r).edges()
 
 
 def nearest_within(positions: np.ndarray, r: float, k: int) -> Neighbours:
@@ -182,17 +241,17 @@ def nearest_within(positions: np.ndarray, r: float, k: int) -> Neighbours:
     """
     if k < 0:
         raise ControlError(f"k = {k} must be >= 0")
-    positions = _check(positions, r)
-    n = positions.shape[0]
+    pairs = pairs_within(positions, r)
+    n = len(pairs.order)
     if n == 0:
         return Neighbours(
-            np.full((0, k), -1, dtype=np.int64), np.full((0, k), np.inf), np.zeros(0, np.int64)
+            np.full((0, k), -1, dtype=np.int64), np.full((0, k), np.inf), np.zeros(0, np.int64), pairs
         )
-    order, a, b, d2 = _grid_pairs(positions, r)
+    order, a, b, d2 = pairs.order, pairs.a, pairs.b, pairs.squared_distances
     # Work in the cell-sorted index space, where a pair's two ends are close in memory, with
     # the callers' ids only to break ties; each pair is seen from both ends (a, b) and (b, a).
     id_a, id_b = order[a], order[b]
-    rem_a, rem_b = d2, d2.copy()
+    rem_a, rem_b = d2.copy(), d2.copy()  # pairs.squared_distances stays whole
     never = np.iinfo(np.int64).max
     columns, distances = [], []
     for _ in range(k):
@@ -214,9 +273,10 @@ def nearest_within(positions: np.ndarray, r: float, k: int) -> Neighbours:
     rank[order] = np.arange(n)
     counts = (np.bincount(a, minlength=n) + np.bincount(b, minlength=n))[rank].astype(np.int64)
     if k == 0:
-        return Neighbours(np.full((n, 0), -1, np.int64), np.full((n, 0), np.inf), counts)
+        return Neighbours(np.full((n, 0), -1, np.int64), np.full((n, 0), np.inf), counts, pairs)
     return Neighbours(
         np.column_stack([c[rank] for c in columns]),
         np.column_stack([c[rank] for c in distances]),
         counts,
+        pairs,
     )

@@ -105,7 +105,8 @@ class Tick:
         ``(N, 2)`` wheel speeds of a wheeled vehicle in its plant's units (Khepera speed units),
         what the lab would send this tick; ``None`` for integrators.
     task_velocities:
-        ``(N, K, l)`` each active task's own velocity (see ``ControlOutput``), m/s.
+        ``(N, K, l)`` each active task's own velocity (see ``ControlOutput``), m/s; empty when
+        the controller does not fill them.
     """
 
     step: int
@@ -173,6 +174,10 @@ def run(
         out = controller.step(measured, vel_measured, t, mission.rendezvous, obstacles)
         command, residual, wheels = vehicle.command(out.velocity, measured_h, residual)
         point = None if mission.rendezvous is None else mission.rendezvous.at(t)[0]
+        # Without noise or delay the controller saw the true positions: its r-graph is theirs.
+        pairs = out.pairs
+        if pairs is not None and not (pairs.r == mission.r and np.array_equal(measured, p)):
+            pairs = None
         yield Tick(
             step=k,
             t=t,
@@ -183,7 +188,7 @@ def run(
             command=command,
             tasks=out.tasks,
             targets=out.targets,
-            metrics=metrics.measure(p, mission.d, mission.r, point),
+            metrics=metrics.measure(p, mission.d, mission.r, point, pairs=pairs),
             measured_headings=measured_h,
             wheels=wheels,
             task_velocities=out.task_velocities,

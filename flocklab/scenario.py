@@ -185,13 +185,14 @@ class Scenario:
         return dataclasses.replace(self.olfati, d=self.d, r=self.r, period=self.dt,
                                    max_speed=self.robot.v_max)
 
-    def make_controller(self) -> FleetController:
-        """A fresh fleet controller of the scenario's kind."""
+    def make_controller(self, *, task_velocities: bool = True) -> FleetController:
+        """A fresh fleet controller of the scenario's kind; ``task_velocities``: fill
+        ``ControlOutput.task_velocities`` (a recorder logs them; a summary needs none)."""
         if self.controller == "olfati":
             return OlfatiSaberController(self.olfati_params())
         from control.fleet import NSBFleetController
 
-        return NSBFleetController(self.nsb_params())
+        return NSBFleetController(self.nsb_params(), task_velocities=task_velocities)
 
     def make_vehicle(self) -> Vehicle:
         """The vehicle model shared by the fleet."""
@@ -232,11 +233,12 @@ def simulate_scenario(
 ) -> RunSummary:
     """Run a scenario from its seed: the random start and the noise both come from ``seed``.
 
-    ``on_tick`` receives every :class:`control.simulator.Tick` (a recorder).
+    ``on_tick`` receives every :class:`control.simulator.Tick` (a recorder); without it the ticks'
+    task velocities are not computed.
     """
     rng = np.random.default_rng(scenario.seed)
     positions, headings = scenario.start(rng)
-    return simulate(scenario.make_controller(), scenario.make_vehicle(), positions, headings,
+    return simulate(scenario.make_controller(task_velocities=on_tick is not None), scenario.make_vehicle(), positions, headings,
                     scenario.make_mission(), scenario.steps, rng=rng,
                     collision_distance=scenario.robot.diameter_m,
                     threshold=scenario.convergence_threshold, progress=progress, on_tick=on_tick)

@@ -59,6 +59,11 @@ def test_fleet_equals_the_per_robot_law(mission):
     np.testing.assert_allclose(fast.velocity, reference.velocity, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.task_velocities, reference.task_velocities, rtol=0, atol=1e-9)
     assert np.isfinite(fast.velocity).all()
+    # Without the task velocities (a run that is only summarised) the rest is the same.
+    lean = run(NSBFleetController(params, task_velocities=False), mission)
+    for name in ("velocity", "tasks", "targets"):
+        np.testing.assert_array_equal(getattr(lean, name), getattr(fast, name))
+    assert lean.task_velocities.shape == (0, 0, 0)
 
 
 def test_fleet_equals_the_per_robot_law_on_a_sweep_covering_every_task_pattern():

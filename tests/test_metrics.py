@@ -8,8 +8,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.sparse import coo_array
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
-from control import metrics
+from control import NSBFleetController, NSBParams, Obstacles, Rendezvous, metrics
+from control.errors import ControlError
 from robots.model import KheperaModel
 
 D, R = 0.25, 0.30
@@ -93,7 +97,7 @@ def test_streaming_tracker_matches_the_batch_function(values: list[float], thres
 
 @settings(max_examples=30)
 @given(st.integers(0, 2**32 - 1), st.integers(2, 40))
-def test_kd_tree_edges_match_all_pairs(seed: int, n: int) -> None:
+def test_edges_match_all_pairs(seed: int, n: int) -> None:
     p = np.random.default_rng(seed).uniform(0, 1.0, (n, 2))
     diff = np.linalg.norm(p[:, None] - p[None], axis=2)
     i, j = np.nonzero(np.triu(diff < R, k=1))
@@ -101,3 +105,77 @@ def test_kd_tree_edges_match_all_pairs(seed: int, n: int) -> None:
     dev = diff[i, j] - D
     assert metrics.deviation_energy(p, D, R) == pytest.approx(2 * np.sum(dev**2) / (len(i) + 1))
     assert metrics.min_distance(p) == pytest.approx(np.min(diff + np.eye(n) * 9))
+
+
+# -- the grid metrics against the KD-tree implementation they replaced ------------------------------
+
+
+def kd_tree_edges(p: np.ndarray, r: float) -> np.ndarray:
+    """The r-graph's edges as found before the grid: a KD-tree's pairs, filtered strictly, sorted."""
+    pairs = np.sort(cKDTree(p).query_pairs(r, output_type="ndarray"), axis=1).reshape(-1, 2)
+    diff = p[pairs[:, 0]] - p[pairs[:, 1]]
+    e = pairs[np.sum(diff * diff, axis=1) < r * r]
+    return e[np.lexsort((e[:, 1], e[:, 0]))]
+
+
+def kd_tree_labels(p: np.ndarray, e: np.ndarray) -> tuple[int, np.ndarray]:
+    graph = coo_array((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(p), len(p)))
+    return connected_components(graph, directed=False)
+
+
+def kd_tree_measure(p: np.ndarray, d: float, r: float) -> metrics.FlockMetrics:
+    """The metrics as computed before the grid: fresh KD-trees for the edges and the closest pair."""
+    n = len(p)
+    e = kd_tree_edges(p, r) if n >= 2 else np.empty((0, 2), dtype=np.intp)
+    dev = np.linalg.norm(p[e[:, 0]] - p[e[:, 1]], axis=1) - d
+    energy = float(2.0 * np.sum(dev**2) / (len(e) + 1))
+    return metrics.FlockMetrics(
+        deviation_energy=energy,
+        deviation_energy_normalized=energy / d**2,
+        delta=float(np.max(np.abs(dev))) if len(e) else 0.0,
+        edges=int(len(e)),
+        components=int(kd_tree_labels(p, e)[0]) if n else 0,
+        min_distance=float(np.min(cKDTree(p).query(p, k=2)[0][:, 1])) if n >= 2 else math.inf,
+        centroid_to_rendezvous=None,
+    )
+
+
+@st.composite
+def fleets(draw):
+    dim = draw(st.sampled_from([2, 3]))
+    n = draw(st.integers(0, 300))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    kind = draw(st.sampled_from(["uniform", "sparse", "grid", "lattice"]))
+    if kind == "grid":  # coincident robots, exact ties, pairs exactly r apart
+        return rng.integers(0, 6, size=(n, dim)) * 0.1
+    if kind == "lattice":  # a quasi-lattice near d, as a converged flock
+        side = max(1, math.ceil(n ** (1 / dim)))
+        idx = np.stack(np.meshgrid(*[np.arange(side)] * dim), -1).reshape(-1, dim)[:n]
+        return idx * D + rng.normal(0.0, 0.01, size=(len(idx), dim))
+    spread = 40.0 if kind == "sparse" else draw(st.sampled_from([0.5, 2.0, 5.0]))  # sparse: no edge
+    return rng.uniform(-spread, spread, size=(n, dim))
+
+
+@settings(max_examples=150, deadline=None)
+@given(fleets())
+def test_grid_metrics_equal_the_kd_tree_ones_to_the_last_bit(p: np.ndarray) -> None:
+    assert metrics.measure(p, D, R) == kd_tree_measure(p, D, R)
+    if len(p) >= 2:
+        e = kd_tree_edges(p, R)
+        np.testing.assert_array_equal(metrics.edges(p, R), e)
+        count, labels = metrics.components(p, R)
+        expected_count, expected_labels = kd_tree_labels(p, e)
+        assert count == expected_count
+        np.testing.assert_array_equal(labels, expected_labels)
+
+
+def test_the_controllers_graph_gives_the_same_metrics_and_a_foreign_one_is_refused() -> None:
+    p = np.random.default_rng(3).uniform(-3.0, 3.0, size=(400, 2))
+    out = NSBFleetController(NSBParams(d=D, r=R)).step(p, np.zeros_like(p), 0.0, Rendezvous(np.zeros(2)),
+                                                      Obstacles.none(2))
+    assert out.pairs is not None
+    assert metrics.measure(p, D, R, pairs=out.pairs) == metrics.measure(p, D, R) == kd_tree_measure(p, D, R)
+    with pytest.raises(ControlError, match="r = 0.3 m, not of these 399 robots"):
+        metrics.measure(p[:-1], D, R, pairs=out.pairs)
+    with pytest.raises(ControlError, match="r = 0.4 m"):
+        metrics.measure(p, D, 0.4, pairs=out.pairs)

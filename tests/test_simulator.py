@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from control import NSBFleetController, NSBParams, metrics
 from control.errors import ConfigError
 from control.interface import ControlOutput, Obstacles, Rendezvous
 from control.noise import MeasurementNoise, Sensor, ball_samples
@@ -51,6 +52,19 @@ def test_ticks_carry_state_commands_and_metrics() -> None:
     # The controller got finite-difference velocities: zero at first, then the motion.
     np.testing.assert_allclose(ctl.seen[0][2], 0.0)
     np.testing.assert_allclose(ctl.seen[3][2], [[0.1, 0.0], [0.1, 0.0]])
+
+
+@pytest.mark.parametrize("noise", [MeasurementNoise(), MeasurementNoise.lab(), MeasurementNoise(delay_ticks=2)])
+def test_the_metrics_of_a_tick_are_those_of_its_true_positions(noise: MeasurementNoise) -> None:
+    # Without noise and delay the metrics reuse the controller's r-graph; with them they may not.
+    rng = np.random.default_rng(4)
+    start = random_start(60, 2, 2.0, 0.08, rng)
+    mission = Mission(rendezvous=Rendezvous(np.zeros(2)), noise=noise)
+    ticks = list(run(NSBFleetController(NSBParams()), SingleIntegrator(2, MODEL.v_max), start, None, mission,
+                     20, rng=rng))
+    for tick in ticks:
+        assert tick.metrics == metrics.measure(tick.positions, mission.d, mission.r, np.zeros(2))
+    assert ticks[-1].metrics.edges > 0
 
 
 def test_unicycle_ticks_command_v_omega() -> None:
