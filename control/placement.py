@@ -52,9 +52,11 @@ def random_start(
         kept point also lies closer than ``reach``: the start's graph of that range is then
         connected (a random connected start, grown from the first point).
 
-    Dart throwing: candidates are drawn uniformly in the box and kept when no kept point lies
-    closer than ``min_spacing``, looked up in a hash grid of cells of that size, so each candidate
-    costs O(1) and the whole draw O(n). Every point lies in the closed box.
+    Dart throwing: candidates are drawn uniformly in the box, in batches, and taken in order, each
+    kept when no kept point lies closer than ``min_spacing`` (and, with ``reach``, some kept point
+    lies closer than ``reach``). Every point lies in the closed box. The batch is decided at once
+    rather than candidate by candidate (see :func:`_accepted`), with the same result: a seed gives
+    the same start as a loop over the candidates would, to the last bit.
 
     Raises
     ------
@@ -73,51 +75,123 @@ def random_start(
     gen = np.random.default_rng(rng)
     c = np.zeros(dim) if centre is None else np.asarray(centre, dtype=float)
     half = edges / 2
+    spacing = _Range(float(min_spacing), edges)
+    reach_range = None if reach is None else _Range(float(reach), edges)
     kept = np.empty((n, dim))
-    spacing_grid = _PointGrid(min_spacing, dim)
-    reach_grid = _PointGrid(reach, dim) if reach is not None else None
     count = 0
     budget = 200 * n + 1000
     while count < n and budget > 0:
         batch = gen.uniform(-half, half, size=(min(budget, 4 * (n - count) + 16), dim))
         budget -= len(batch)
-        for candidate in batch:
-            if spacing_grid.any_within(kept, candidate):
-                continue
-            if reach_grid is not None and count > 0 and not reach_grid.any_within(kept, candidate):
-                continue
-            kept[count] = candidate
-            spacing_grid.add(candidate, count)
-            if reach_grid is not None:
-                reach_grid.add(candidate, count)
-            count += 1
-            if count == n:
-                break
+        # The batch's candidates in prefixes of about twice the robots still missing: those
+        # beyond the n-th kept one are drawn (the generator's sequence) but never looked at.
+        done = 0
+        while done < len(batch) and count < n:
+            part = batch[done:done + max(1024, 2 * (n - count))]
+            done += len(part)
+            taken = _accepted(part, kept[:count], spacing, reach_range)[: n - count]
+            kept[count:count + len(taken)] = part[taken]
+            count += len(taken)
     if count < n:
         area = " x ".join(f"{e:g}" for e in edges)
         raise ConfigError(f"cannot place {n} robots {min_spacing} m apart in a {area} m start area: enlarge it")
     return kept + c
 
 
-class _PointGrid:
-    """A hash grid of kept points with cells of ``size`` metres: "is any kept point closer than
-    ``size`` to this one?" in O(1)."""
+class _Range:
+    """A distance ``size`` (m) and its hash grid: cells of ``size`` metres, cell ``floor(x / size)``
+    per axis. Two points are "within" when their cells differ by at most one on every axis and
+    their squared distance (summed over the axes in order) is below ``size**2``."""
 
-    def __init__(self, size: float, dim: int) -> None:
-        self.size = float(size)
-        self.cells: dict[tuple[int, ...], list[int]] = {}
-        self.offsets = list(itertools.product((-1, 0, 1), repeat=dim))
+    def __init__(self, size: float, box: np.ndarray) -> None:
+        self.size = size
+        self.limit = size**2
+        if float(np.prod(box / size + 4.0)) >= 2.0**62:
+            raise ConfigError(f"start area {box.tolist()} m holds too many cells of {size} m for a grid")
 
-    def _key(self, point: np.ndarray) -> tuple[int, ...]:
-        return tuple(int(k) for k in np.floor(point / self.size))
+    def pairs(self, query: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every ``(q, j)`` with ``query[q]`` within ``size`` of ``ref[j]``, as two int arrays."""
+        m, dim = query.shape
+        if m == 0 or len(ref) == 0:
+            return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
+        cq = np.floor(query / self.size).astype(np.int64)
+        cr = np.floor(ref / self.size).astype(np.int64)
+        lo = np.minimum(cq.min(axis=0), cr.min(axis=0)) - 1  # a margin cell on each side
+        shape = np.maximum(cq.max(axis=0), cr.max(axis=0)) - lo + 2
+        strides = np.concatenate(([1], np.cumprod(shape[:-1]))).astype(np.int64)
+        kq, kr = (cq - lo) @ strides, (cr - lo) @ strides
+        order = np.argsort(kr, kind="stable")
+        sorted_kr = kr[order]
+        # Cells x-1 .. x+1 of one row are contiguous keys: one range per row of the 3^(l-1) rows.
+        rows = np.array([np.dot(off, strides[1:]) for off in itertools.product((-1, 0, 1), repeat=dim - 1)])
+        centre = (kq[:, None] + rows[None, :]).ravel()
+        start = np.searchsorted(sorted_kr, centre - 1, side="left")
+        length = np.searchsorted(sorted_kr, centre + 1, side="right") - start
+        first = np.cumsum(length) - length
+        j = order[np.arange(int(length.sum())) - np.repeat(first - start, length)]
+        q = np.repeat(np.repeat(np.arange(m), len(rows)), length)
+        d2 = (query[q, 0] - ref[j, 0]) ** 2
+        for axis in range(1, dim):
+            d2 = d2 + (query[q, axis] - ref[j, axis]) ** 2
+        keep = d2 < self.limit
+        return q[keep], j[keep]
 
-    def any_within(self, kept: np.ndarray, point: np.ndarray) -> bool:
-        key = self._key(point)
-        near = [j for off in self.offsets for j in self.cells.get(tuple(k + o for k, o in zip(key, off)), ())]
-        return bool(near) and bool(np.min(np.sum((kept[near] - point) ** 2, axis=1)) < self.size**2)
 
-    def add(self, point: np.ndarray, index: int) -> None:
-        self.cells.setdefault(self._key(point), []).append(index)
+def _accepted(
+    candidates: np.ndarray, kept: np.ndarray, spacing: _Range, reach: _Range | None
+) -> np.ndarray:
+    """Indices (increasing) of the ``candidates`` that taking them one by one in order keeps.
+
+    A candidate is kept when no kept point and no earlier kept candidate lies within the spacing
+    and, with ``reach``, some does lie within reach (the very first point of a start needs none).
+    The order-dependence is resolved in rounds instead of a loop over candidates: a candidate is
+    kept once every earlier candidate within the spacing is dropped (and one within reach, or a
+    kept point, anchors it); dropped once an earlier candidate within the spacing is kept (or,
+    with ``reach``, once nothing can anchor it any more). Each round decides at least the first
+    undecided candidate, and a few rounds decide them all.
+    """
+    m = len(candidates)
+    blocked = np.zeros(m, dtype=bool)
+    blocked[spacing.pairs(candidates, kept)[0]] = True
+    su, sv = _earlier(*spacing.pairs(candidates, candidates))
+    if reach is None:
+        anchored = np.ones(m, dtype=bool)
+        ru = rv = np.empty(0, dtype=np.int64)
+    else:
+        anchored = np.zeros(m, dtype=bool)
+        anchored[reach.pairs(candidates, kept)[0]] = True
+        if len(kept) == 0:
+            anchored[:1] = True  # the first point of the start
+        ru, rv = _earlier(*reach.pairs(candidates, candidates))
+    undecided = ~blocked
+    kept_now = np.zeros(m, dtype=bool)
+    while undecided.any():
+        alive = undecided | kept_now  # not dropped
+        # Only edges into undecided candidates matter from now on.
+        s_live, r_live = undecided[sv], undecided[rv]
+        su, sv, ru, rv = su[s_live], sv[s_live], ru[r_live], rv[r_live]
+        near_alive = _any_at(sv[alive[su]], m)
+        near_kept = _any_at(sv[kept_now[su]], m)
+        reach_kept = _any_at(rv[kept_now[ru]], m)
+        reach_alive = _any_at(rv[alive[ru]], m)
+        keep = undecided & ~near_alive & (anchored | reach_kept)
+        drop = undecided & (near_kept | ~(anchored | reach_alive))
+        kept_now |= keep
+        undecided &= ~(keep | drop)
+    return np.flatnonzero(kept_now)
+
+
+def _earlier(q: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs of a batch with itself as ``(earlier, later)`` candidate indices."""
+    ahead = j < q
+    return j[ahead], q[ahead]
+
+
+def _any_at(index: np.ndarray, m: int) -> np.ndarray:
+    """``(m,)`` bool: True at each ``index``."""
+    out = np.zeros(m, dtype=bool)
+    out[index] = True
+    return out
 
 
 def random_headings(n: int, rng: np.random.Generator | int | None = None) -> np.ndarray:

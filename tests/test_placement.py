@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -90,3 +92,61 @@ def test_every_start_is_spaced_inside_its_box_and_fixed_by_its_seed(
     h = random_headings(n, seed)
     assert h.shape == (n,) and np.all((h >= -np.pi) & (h < np.pi))
     np.testing.assert_array_equal(h, random_headings(n, seed))
+
+
+# -- the batch decision against the loop over candidates it replaced --------------------------------
+
+
+def loop_start(n, dim, side, min_spacing, gen, reach=None):  # noqa: ANN001, ANN201
+    """The dart throwing as a plain loop: each candidate of each batch tested against the points
+    kept so far in a dict of cells (the implementation before the batch decision)."""
+    edges = np.asarray(side, dtype=float)
+    half = (np.full(dim, float(edges)) if edges.ndim == 0 else edges) / 2
+    offsets = list(itertools.product((-1, 0, 1), repeat=dim))
+    grids = [(min_spacing, {})] + ([] if reach is None else [(reach, {})])
+    kept = np.empty((n, dim))
+
+    def within(size, cells, point):  # noqa: ANN001, ANN202
+        key = tuple(int(k) for k in np.floor(point / size))
+        near = [j for off in offsets for j in cells.get(tuple(k + o for k, o in zip(key, off)), ())]
+        return bool(near) and bool(np.min(np.sum((kept[near] - point) ** 2, axis=1)) < size**2)
+
+    count, budget = 0, 200 * n + 1000
+    while count < n and budget > 0:
+        batch = gen.uniform(-half, half, size=(min(budget, 4 * (n - count) + 16), dim))
+        budget -= len(batch)
+        for candidate in batch:
+            if within(*grids[0], candidate):
+                continue
+            if reach is not None and count > 0 and not within(*grids[1], candidate):
+                continue
+            kept[count] = candidate
+            for size, cells in grids:
+                cells.setdefault(tuple(int(k) for k in np.floor(candidate / size)), []).append(count)
+            count += 1
+            if count == n:
+                break
+    return kept[:count]
+
+
+@settings(deadline=None, max_examples=60)
+@given(
+    n=st.integers(0, 150),
+    dim=st.sampled_from([2, 3]),
+    density=st.floats(0.05, 0.6),  # robots' spacing cells per box volume: sparse to nearly full
+    reach=st.sampled_from([None, 0.12, 0.27]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_the_batch_decision_keeps_what_the_loop_over_candidates_kept(
+    n: int, dim: int, density: float, reach: float | None, seed: int
+) -> None:
+    spacing = 0.08
+    side = (max(n, 1) * spacing**dim / density) ** (1 / dim)
+    g_loop, g_batch = np.random.default_rng(seed), np.random.default_rng(seed)
+    expected = loop_start(n, dim, side, spacing, g_loop, reach)
+    if len(expected) < n:
+        with pytest.raises(ConfigError, match="cannot place"):
+            random_start(n, dim, side, spacing, g_batch, reach=reach)
+    else:
+        np.testing.assert_array_equal(random_start(n, dim, side, spacing, g_batch, reach=reach), expected)
+    assert g_batch.random() == g_loop.random()  # the same draws: what comes next (headings) too
