@@ -75,8 +75,8 @@ def random_start(
     gen = np.random.default_rng(rng)
     c = np.zeros(dim) if centre is None else np.asarray(centre, dtype=float)
     half = edges / 2
-    spacing = _Range(float(min_spacing), edges)
-    reach_range = None if reach is None else _Range(float(reach), edges)
+    spacing = _Range(float(min_spacing))
+    reach_range = None if reach is None else _Range(float(reach))
     kept = np.empty((n, dim))
     count = 0
     budget = 200 * n + 1000
@@ -103,11 +103,9 @@ class _Range:
     per axis. Two points are "within" when their cells differ by at most one on every axis and
     their squared distance (summed over the axes in order) is below ``size**2``."""
 
-    def __init__(self, size: float, box: np.ndarray) -> None:
+    def __init__(self, size: float) -> None:
         self.size = size
         self.limit = size**2
-        if float(np.prod(box / size + 4.0)) >= 2.0**62:
-            raise ConfigError(f"start area {box.tolist()} m holds too many cells of {size} m for a grid")
 
     def pairs(self, query: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every ``(q, j)`` with ``query[q]`` within ``size`` of ``ref[j]``, as two int arrays."""
@@ -118,6 +116,11 @@ class _Range:
         cr = np.floor(ref / self.size).astype(np.int64)
         lo = np.minimum(cq.min(axis=0), cr.min(axis=0)) - 1  # a margin cell on each side
         shape = np.maximum(cq.max(axis=0), cr.max(axis=0)) - lo + 2
+        if float(np.prod(shape.astype(float))) >= 2.0**62:
+            # A box of more cells than int64 keys: number each axis's cells c - 1, c, c + 1 of the
+            # points in order. Neighbouring cells keep neighbouring numbers, others stay apart.
+            cq, cr, shape = _renumbered(cq, cr)
+            lo = np.zeros(dim, dtype=np.int64)
         strides = np.concatenate(([1], np.cumprod(shape[:-1]))).astype(np.int64)
         kq, kr = (cq - lo) @ strides, (cr - lo) @ strides
         order = np.argsort(kr, kind="stable")
@@ -179,6 +182,19 @@ def _accepted(
         kept_now |= keep
         undecided &= ~(keep | drop)
     return np.flatnonzero(kept_now)
+
+
+def _renumbered(cq: np.ndarray, cr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cells ``(m, l)`` and ``(k, l)`` renumbered per axis over the values ``c - 1, c, c + 1``
+    (from 1, so 0 and the last number + 1 are margins), and the grid shape they span."""
+    out_q, out_r, shape = np.empty_like(cq), np.empty_like(cr), np.empty(cq.shape[1], dtype=np.int64)
+    for axis in range(cq.shape[1]):
+        c = np.concatenate([cq[:, axis], cr[:, axis]])
+        values = np.unique(np.concatenate([c - 1, c, c + 1]))
+        out_q[:, axis] = np.searchsorted(values, cq[:, axis]) + 1
+        out_r[:, axis] = np.searchsorted(values, cr[:, axis]) + 1
+        shape[axis] = len(values) + 2
+    return out_q, out_r, shape
 
 
 def _earlier(q: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,8 +1,10 @@
 """The ``flocklab`` command line.
 
-Each sub-command lives in its own module under :mod:`flocklab.commands` and exposes
+Each sub-command lives in its own module under :mod:`flocklab.commands` (named as the command,
+listed with its one-line help in :data:`flocklab.commands.COMMANDS`) and exposes
 ``register(subparsers)``, which adds its parser and sets ``handler`` with
-``parser.set_defaults(handler=...)``. A handler takes the parsed namespace and returns an exit
+``parser.set_defaults(handler=...)``. Only the module of the command being run is imported: the
+top-level help and version need none. A handler takes the parsed namespace and returns an exit
 code. Handlers raise :class:`CliError` for problems the operator can act on; it is printed as one
 line naming the option, file, field or port, and its exit code is returned (2 for bad input, 1 for
 a device or run-time failure).
@@ -13,7 +15,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
-import pkgutil
 import signal
 import sys
 from collections.abc import Sequence
@@ -49,8 +50,9 @@ def seed(text: str) -> int:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every sub-command module of :mod:`flocklab.commands`."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The top-level parser: every command of :data:`flocklab.commands.COMMANDS` by name and help,
+    and the whole parser of ``command`` (its module imported) when it is one of them."""
     parser = argparse.ArgumentParser(
         prog="flocklab",
         description="Multi-robot flocking experiments with vision in the loop "
@@ -58,12 +60,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"flocklab {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"{commands.__name__}.{info.name}")
-        module.register(subparsers)
+    for name, help_line in commands.COMMANDS.items():
+        if name == command:
+            importlib.import_module(f"{commands.__name__}.{name}").register(subparsers)
+        else:  # listed in the help, never parsed: the command on the line is `command`
+            subparsers.add_parser(name, help=help_line, add_help=False)
     return parser
+
+
+def command_of(argv: Sequence[str]) -> str | None:
+    """The command named on a command line: its first word that is not an option (the top-level
+    options, ``--help`` and ``--version``, take no value)."""
+    return next((word for word in argv if not word.startswith("-")), None)
 
 
 def write_stdout(text: str) -> None:
@@ -96,14 +104,15 @@ def _silence_stdout() -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the process exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        # Building the parser imports every command: numpy, OpenCV... (a second or so). A Ctrl-C
-        # inside a C extension's import comes out as an ImportError with a traceback (numpy's
-        # "could not import module datetime"), so SIGINT waits until the imports are done and
-        # then interrupts here, where it is caught.
+        # Building the parser imports the command's module: numpy, OpenCV... (up to a second). A
+        # Ctrl-C inside a C extension's import comes out as an ImportError with a traceback
+        # (numpy's "could not import module datetime"), so SIGINT waits until the imports are
+        # done and then interrupts here, where it is caught.
         blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
-            parser = build_parser()
+            parser = build_parser(command_of(argv))
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         args = parser.parse_args(argv)

@@ -150,3 +150,9 @@ def test_the_batch_decision_keeps_what_the_loop_over_candidates_kept(
     else:
         np.testing.assert_array_equal(random_start(n, dim, side, spacing, g_batch, reach=reach), expected)
     assert g_batch.random() == g_loop.random()  # the same draws: what comes next (headings) too
+
+
+@pytest.mark.parametrize(("dim", "side"), [(2, 1e9), (3, 1e7), (2, (1e10, 0.5))])
+def test_a_box_of_more_cells_than_int64_keys_draws_what_the_loop_drew(dim: int, side: object) -> None:
+    expected = loop_start(30, dim, side, 0.1, np.random.default_rng(3))
+    np.testing.assert_array_equal(random_start(30, dim, side, 0.1, 3), expected)

@@ -19,6 +19,7 @@ import argparse
 from collections.abc import Callable
 
 from calibration.boards import BOARD_KINDS
+from flocklab.commands import add_command
 from flocklab.commands._calibrate_steps import (
     run_check,
     run_colours,
@@ -30,9 +31,8 @@ from flocklab.commands._calibrate_steps import (
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``calibrate`` sub-command and its own sub-commands."""
-    parser = subparsers.add_parser(
-        "calibrate",
-        help="calibrate cameras (intrinsics, pose on the floor, stereo), marker colours; check them",
+    parser = add_command(
+        subparsers, "calibrate",
         description="Camera calibration for the lab: intrinsics from board images or a live camera, "
         "each camera's pose in the world frame from surveyed floor markers or a floor board, the "
         "relative pose of two cameras, marker colour thresholds, and checks on new images.",

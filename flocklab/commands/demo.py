@@ -13,6 +13,7 @@ from typing import Any
 
 from control.errors import ConfigError
 from flocklab.cli import CliError
+from flocklab.commands import add_command
 from flocklab.clock import MonotonicClock, SimulatedClock
 from flocklab.demo_rig import build_demo_rig, demo_scenario
 from flocklab.loop import LoopSummary, run_loop
@@ -27,8 +28,8 @@ from vision.marker_files import default_markers_dict
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``demo`` sub-command."""
-    parser = subparsers.add_parser(
-        "demo", help="the whole lab without hardware: cameras, tracker, controllers, driver, emulated robots",
+    parser = add_command(
+        subparsers, "demo",
         description="Run the paper's flocking experiment with vision in the loop and no hardware: emulated "
         "Khepera IIs on pseudo-terminals moving in one world, two synthetic cameras rendering it, the real "
         "tracker, one NSB controller per robot on its local view, the real serial driver. Records the run "

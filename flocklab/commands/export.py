@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from flocklab.cli import CliError
+from flocklab.commands import add_command
 from flocklab.progress import Progress
 from flocklab.run_files import open_run, run_cameras
 from recordings.errors import RecordingError, RunExistsError
@@ -21,9 +22,8 @@ from recordings.rerun_export import export_rrd, expected_ticks
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``export`` sub-command."""
-    parser = subparsers.add_parser(
-        "export",
-        help="export a recorded run to Parquet tables or a rerun .rrd file",
+    parser = add_command(
+        subparsers, "export",
         description="Write a recorded run (.mcap) as Parquet tables, one per stream, one row per tick "
         "and robot (pandas, polars and DuckDB read them directly), and/or as a rerun recording with "
         "the default layout.",

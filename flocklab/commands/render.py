@@ -27,6 +27,7 @@ from calibration.files import load_camera
 from calibration.image_io import write_image_file
 from control.errors import ConfigError
 from flocklab.cli import CliError, seed
+from flocklab.commands import add_command
 from flocklab.progress import Progress
 from flocklab.scenes import random_scene, table_bounds
 from vision.dataset import IMAGE_FORMATS, format_rig, frame_name, save_cameras, truth_line
@@ -45,9 +46,8 @@ MOTIONS = ("random", "circle", "static")
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``render`` sub-command."""
-    parser = subparsers.add_parser(
-        "render",
-        help="write a synthetic dataset of camera frames with ground truth",
+    parser = add_command(
+        subparsers, "render",
         description="Render what the calibrated overhead cameras see of robots wearing their markers, "
         "and write the frames, the truth of every frame and the calibration files to a folder.",
     )

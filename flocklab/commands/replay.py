@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from flocklab.cli import CliError
+from flocklab.commands import add_command
 from flocklab.run_files import open_run, run_cameras, send_to_viewer
 from flocklab.viewer_options import add_viewer_options, viewer_target
 from recordings import schema
@@ -31,9 +32,8 @@ from recordings.replay import recorded_sources
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``replay`` sub-command."""
-    parser = subparsers.add_parser(
-        "replay",
-        help="replay a recorded run into rerun, re-track its frames or re-control its poses",
+    parser = add_command(
+        subparsers, "replay",
         description="Send a recorded run (.mcap) to rerun with the default layout (the arena from above, "
         "the cameras, the time series, the events), re-track its frames with the current tracker, or "
         "replay its poses through the controllers and compare the commands.",

@@ -29,6 +29,7 @@ from typing import TypeVar
 import numpy as np
 
 from flocklab.cli import CliError
+from flocklab.commands import add_command
 from flocklab.progress import Progress
 from robots.emulator_fleet import EmulatorFleet
 from robots.emulator_config import Faults
@@ -48,9 +49,8 @@ MAX_DRIVE_SECONDS = 60.0
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add ``robots`` and its sub-commands to the ``flocklab`` parser."""
-    parser = subparsers.add_parser(
-        "robots",
-        help="check, drive and stop Khepera II robots over their serial links, or emulate some",
+    parser = add_command(
+        subparsers, "robots",
         description="Check, drive and stop Khepera II robots over their serial links (device paths "
         "or pyserial URLs), or run emulated robots on pseudo-terminals.",
     )

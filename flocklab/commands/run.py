@@ -25,6 +25,7 @@ from typing import Any
 from calibration.files import format_camera
 from control.errors import ConfigError
 from flocklab.cli import CliError
+from flocklab.commands import add_command
 from flocklab.clock import MonotonicClock, SimulatedClock
 from flocklab.experiment import Experiment
 from flocklab.experiment_file import builtin_experiments, load_experiment
@@ -40,8 +41,8 @@ from vision.marker_files import markers_to_dict
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``run`` sub-command."""
-    parser = subparsers.add_parser(
-        "run", help="run an experiment file (cameras, robots, controller, recording)",
+    parser = add_command(
+        subparsers, "run",
         description="Load and validate an experiment file, then run it through the lab loop: cameras -> "
         "tracker -> one NSB controller per robot -> driver, recorded. Built-in files: "
         f"{', '.join(builtin_experiments())} (docs/experiments.md).")

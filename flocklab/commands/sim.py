@@ -14,6 +14,7 @@ from control.errors import ConfigError, ControlError
 from control.simulator import RunSummary
 from flocklab import scenario as scen
 from flocklab.cli import CliError, seed, write_stdout
+from flocklab.commands import add_command
 from flocklab.progress import Progress
 from flocklab.viewer_options import add_viewer_options, viewer_target
 from recordings.errors import RecordingError, RunExistsError
@@ -21,9 +22,8 @@ from recordings.errors import RecordingError, RunExistsError
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sim`` sub-command."""
-    parser = subparsers.add_parser(
-        "sim",
-        help="run a flocking scenario in the kinematic simulator",
+    parser = add_command(
+        subparsers, "sim",
         description="Simulate a flocking scenario (a built-in name or a TOML file) and print the "
         "final deviation energy, lattice tolerance, connectivity, minimum distance and "
         f"convergence time. Built-in scenarios: {', '.join(scen.builtin_names())}.",

@@ -34,6 +34,7 @@ from calibration.camera import CameraModel
 from calibration.errors import CalibrationError
 from calibration.files import load_camera
 from flocklab.cli import CliError, seed
+from flocklab.commands import add_command
 from flocklab.outputs import check_output
 from flocklab.progress import Progress
 from flocklab.scenes import random_walk
@@ -60,9 +61,8 @@ DEGRADATIONS = {"none": Degradations.none, "realistic": Degradations.realistic}
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``track`` sub-command."""
-    parser = subparsers.add_parser(
-        "track",
-        help="track the robots' markers and print their poses",
+    parser = add_command(
+        subparsers, "track",
         description="Detect the robots' colour markers in the cameras' frames, fuse the cameras and "
         "print every robot's pose (world frame, metres and degrees) at each vision tick.",
     )
