@@ -65,11 +65,14 @@ def lattice_tolerance(positions: np.ndarray, d: float, r: float) -> float:
 
 def _graph(pairs: RangePairs) -> csr_array:
     """The r-graph in the grid's sorted index space as a CSR matrix of the pairs ``a -> b``
-    (``a`` is non-decreasing: the rows are ready without a sort)."""
-    n = len(pairs.order)
-    indptr = np.zeros(n + 1, dtype=np.int64)
+    (``a`` is non-decreasing: the rows are ready without a sort). Built in the types that
+    :func:`scipy.sparse.csgraph.connected_components` works in (float64 data, int32 indices
+    while they fit), so it makes no copy."""
+    n, count = len(pairs.order), len(pairs.a)
+    index = np.int32 if max(n, count) < 2**31 else np.int64
+    indptr = np.zeros(n + 1, dtype=index)
     np.cumsum(np.bincount(pairs.a, minlength=n), out=indptr[1:])
-    return csr_array((np.ones(len(pairs.a), dtype=np.int8), pairs.b, indptr), shape=(n, n))
+    return csr_array((np.ones(count), pairs.b.astype(index), indptr), shape=(n, n))
 
 
 def components(positions: np.ndarray, r: float) -> tuple[int, np.ndarray]:
