@@ -134,8 +134,8 @@ class NSBFleetController:
     params:
         Controller parameters, shared by every robot.
     task_velocities:
-        Fill ``ControlOutput.task_velocities`` (what a recorder logs). Without them (a run that
-        is only summarised) a tick is about 15 % cheaper and the field is the empty default.
+        Fill ``ControlOutput.task_velocities`` (what a recorder logs). A run that is only
+        summarised needs none: without them the field is the empty default, at no cost.
     """
 
     def __init__(self, params: NSBParams, *, task_velocities: bool = True) -> None:

@@ -67,8 +67,8 @@ class RangePairs:
         """``(P,)`` the permutation of the pairs that sorts them as edges ``(i < j)`` by ``i``
         then ``j`` (robot indices)."""
         lo, hi = self._ends()
-        # One int64 key per edge (unique, so any sort gives the same order): ten times faster
-        # than a lexsort of the two columns. N^2 stays below 2^63 up to N = 3e9.
+        # One int64 key per edge (unique, so any sort gives the same order), far cheaper to sort
+        # than the two columns with a lexsort. N^2 stays below 2^63 up to N = 3e9.
         return np.argsort(lo * len(self.order) + hi)
 
     def edges(self) -> tuple[np.ndarray, np.ndarray]:

@@ -125,7 +125,7 @@ class Scenario:
 
     def __post_init__(self) -> None:
         _check(1 <= self.agents <= MAX_AGENTS, "agents", self.agents,
-               f"must be an integer from 1 to {MAX_AGENTS} (beyond it the start placement alone takes minutes)")
+               f"must be an integer from 1 to {MAX_AGENTS}")
         _check(self.dim in (2, 3), "dim", self.dim, "must be 2 or 3")
         _check(self.vehicle in VEHICLES, "vehicle", self.vehicle, f"must be one of {VEHICLES}")
         _check(self.controller in CONTROLLERS, "controller", self.controller, f"must be one of {CONTROLLERS}")
@@ -245,7 +245,7 @@ def simulate_scenario(
 
 
 MAX_AGENTS = 100_000
-"""Most robots of a scenario: the random start of 300 000 takes some 10 s and each tick some 6 s."""
+"""Most robots of a scenario: the largest fleet the simulator is measured at (``bench/control.py``)."""
 
 MAX_COORDINATE_M = 1e6
 """Largest coordinate of a start centre, rendez-vous point or obstacle, metres (and speed, m/s):
