@@ -129,7 +129,8 @@ def sim_tick(sc: scen.Scenario, ticks: int, baseline_ticks: int) -> dict[str, fl
     mission = sc.make_mission()
     point = None if mission.rendezvous is None else mission.rendezvous.at(0.0)[0]
     obstacles = mission.obstacles
-    out: dict[str, list[float]] = {k: [] for k in ("tick", "ctl", "ctl+tv", "vehicle", "metrics", "old metrics")}
+    out: dict[str, list[float]] = {k: [] for k in ("tick", "tick cpu", "ctl", "ctl+tv", "vehicle", "metrics",
+                                                   "old metrics")}
     # The simulator itself, end to end, one tick of it before each tick of the parts (so both see
     # the same load on a shared machine); its first tick warms the caches up.
     gen = sim_run(sc.make_controller(task_velocities=False), sc.make_vehicle(), start, headings, mission,
@@ -140,9 +141,10 @@ def sim_tick(sc: scen.Scenario, ticks: int, baseline_ticks: int) -> dict[str, fl
     vehicle, sensor = sc.make_vehicle(), Sensor(mission.noise, np.random.default_rng(sc.seed + 1))
     p, h, previous, residual = start, headings, None, None
     for k in range(ticks):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         next(gen)
         out["tick"].append(time.perf_counter() - t0)
+        out["tick cpu"].append(time.process_time() - c0)
         t = k * mission.dt
         measured, measured_h = sensor.measure(p, h)
         vel = np.zeros_like(p) if previous is None else (measured - previous) / mission.dt
@@ -208,10 +210,11 @@ def help_time(runs: int) -> tuple[float, float]:
 
 def simulator_tables(sizes: list[int], baseline_max: int) -> None:
     print("\nsimulator tick, `flocklab sim paper-7 --agents N --dim 2 --vehicle V` from its random start")
-    print("median ms per tick: tick = control.simulator.run end to end; ctl = controller without task "
+    print("median ms per tick: tick = control.simulator.run end to end (cpu: CPU time of this process); "
+          "ctl = controller without task "
           "velocities (ctl+tv: with them); veh = vehicle command + integration; met = metrics on the "
           "controller's r-graph; old met = fresh KD-trees, same values\n")
-    header = (f"{'agents':>7} {'vehicle':>10} | {'tick':>7} {'ms/1000':>7} | {'ctl':>6} {'ctl+tv':>6} "
+    header = (f"{'agents':>7} {'vehicle':>10} | {'tick':>7} {'cpu':>6} {'ms/1000':>7} | {'ctl':>6} {'ctl+tv':>6} "
               f"{'veh':>5} {'met':>5} | {'old met':>7} {'old/met':>7} | {'start s':>7} {'old s':>6} "
               f"{'old/new':>7}")
     print(header)
@@ -224,7 +227,8 @@ def simulator_tables(sizes: list[int], baseline_max: int) -> None:
             part = sim_tick(sc, ticks, baseline_ticks=3 if n > 10_000 else 10)
             new_s, old_s = start_time(sc, baseline=n <= baseline_max and vehicle == scen.VEHICLES[0])
             old = "-" if old_s is None else f"{old_s:>6.2f} {old_s / new_s:>6.1f}x"
-            print(f"{n:>7} {vehicle:>10} | {part['tick']:>7.1f} {part['tick'] / n * 1000:>7.2f} | "
+            print(f"{n:>7} {vehicle:>10} | {part['tick']:>7.1f} {part['tick cpu']:>6.1f} "
+                  f"{part['tick'] / n * 1000:>7.2f} | "
                   f"{part['ctl']:>6.1f} {part['ctl+tv']:>6.1f} {part['vehicle']:>5.1f} {part['metrics']:>5.1f} | "
                   f"{part['old metrics']:>7.1f} {part['old metrics'] / part['metrics']:>6.1f}x | "
                   f"{new_s:>7.2f} {old:>14}", flush=True)
