@@ -203,8 +203,10 @@ def pairs_within(positions: np.ndarray, r: float) -> RangePairs:
     if positions.shape[0] == 0:
         empty = np.empty(0, dtype=np.int64)
         return RangePairs(float(r), empty, empty, empty, np.empty(0))
-    order, a, b, d2 = _grid_pairs(positions, r)
-    return RangePairs(float(r), order, a, b, d2)
+    arrays = _grid_pairs(positions, r)
+    for array in arrays:  # shared by the controller and the metrics: read-only
+        array.flags.writeable = False
+    return RangePairs(float(r), *arrays)
 
 
 def edges_within(positions: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
