@@ -44,6 +44,8 @@ class Progress:
         self.delay = float(delay)
         self.enabled = self.stream.isatty() if enabled is None else bool(enabled)
         self.done = 0
+        self.note = ""
+        """Text drawn after the bar (counts the bar does not show, such as failures)."""
         self._start = time.monotonic()
         self._last_draw = 0.0
         self._drawn = False
@@ -70,6 +72,9 @@ class Progress:
         self.stream.flush()
 
     def _line(self, elapsed: float) -> str:
+        return self._bar(elapsed) + (f", {self.note}" if self.note else "")
+
+    def _bar(self, elapsed: float) -> str:
         if self.total > 0:
             frac = min(1.0, self.done / self.total)
             width = 30

@@ -168,6 +168,17 @@ def report(sc: scen.Scenario, summary: RunSummary) -> dict[str, Any]:
     }
 
 
+def checked_report(sc: scen.Scenario, summary: RunSummary) -> dict[str, Any]:
+    """:func:`report`, refusing a run whose figures are not finite (``CliError``, exit code 1):
+    what ``flocklab sim --json`` prints, and each run of ``flocklab sweep``."""
+    data = report(sc, summary)
+    bad = sorted(k for k, v in data.items() if isinstance(v, float) and not math.isfinite(v))
+    if bad:
+        raise CliError(f"the run gave non-finite figures ({', '.join(f'{k} = {data[k]}' for k in bad)}): "
+                       "the robots left any sensible range; check the scenario's distances and speeds", 1)
+    return data
+
+
 def _summary_text(data: dict[str, Any]) -> str:
     def m(x: float | None) -> str:
         return "-" if x is None else f"{x * 100:.2f} cm"
@@ -208,11 +219,7 @@ def run(args: argparse.Namespace) -> int:
             from flocklab.run_files import open_run, send_to_viewer
 
             send_to_viewer(open_run(record), target, who="flocklab sim")
-    data = report(sc, summary)
-    bad = sorted(k for k, v in data.items() if isinstance(v, float) and not math.isfinite(v))
-    if bad:
-        raise CliError(f"the run gave non-finite figures ({', '.join(f'{k} = {data[k]}' for k in bad)}): "
-                       "the robots left any sensible range; check the scenario's distances and speeds", 1)
+    data = checked_report(sc, summary)
     if args.json:
         text = json.dumps(data, allow_nan=False) + "\n"
     else:

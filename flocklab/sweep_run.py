@@ -1,0 +1,203 @@
+"""Running a sweep on Dask: one task per (parameter set, seed), results written as they arrive.
+
+Each task is :func:`run_one`, the code of ``flocklab sim --json`` (the figures of
+:func:`flocklab.commands.sim.checked_report`); a task that raises becomes a row with its error.
+The client writes every batch of finished tasks as a part file of the results folder
+(:mod:`flocklab.sweep_results`), so an interrupted sweep loses only the runs in flight, and a
+sweep started again on the same folder runs only what the folder lacks.
+
+Dask and distributed are imported here only, when a sweep runs: ``flocklab --help`` stays quick.
+
+>>> from flocklab.sweep_file import from_mapping
+>>> from flocklab.sweep_run import run_one
+>>> sweep = from_mapping({"scenario": "paper-7", "seeds": 1,
+...                       "set": {"steps": 5, "vehicle": {"model": "integrator"}}})
+>>> run_one(sweep.runs[0].scenario)["steps"]
+5
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import logging
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pyarrow as pa
+
+from flocklab import __version__
+from flocklab import scenario as scen
+from flocklab.sweep_file import Run, Sweep
+from flocklab.sweep_results import (
+    ResultsError,
+    leftovers,
+    parts,
+    read_manifest,
+    read_results,
+    row,
+    schema,
+    write_manifest,
+    write_part,
+)
+
+if TYPE_CHECKING:
+    from distributed import Client
+
+
+def run_one(scenario: scen.Scenario) -> dict[str, Any]:
+    """One run of a sweep: what ``flocklab sim --json`` prints for this scenario."""
+    from flocklab.commands.sim import checked_report
+
+    return checked_report(scenario, scen.simulate_scenario(scenario))
+
+
+CONNECT_TIMEOUT_S = 10.0
+"""How long to wait for an existing scheduler to answer, seconds."""
+
+
+class ClusterError(Exception):
+    """The Dask scheduler cannot be reached."""
+
+
+@contextlib.contextmanager
+def dask_client(*, workers: int | None = None, scheduler: str | None = None) -> Iterator[Client]:
+    """A client of the scheduler at ``scheduler``, or of a local cluster of ``workers``
+    single-threaded worker processes (one per core by default), closed on exit."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
+            raise ClusterError(f"cannot connect to the Dask scheduler at {scheduler!r}: {exc}") from None
+        with client:
+            yield client
+        return
+    n = workers if workers is not None else os.cpu_count() or 1
+    # The workers' own error log would repeat every failed task on the terminal: the sweep
+    # records the errors in its rows.
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+        yield client
+
+
+@dataclass
+class Outcome:
+    """Counts of a sweep: ``total`` runs, ``before`` already in the folder, and of those run now
+    ``done`` (failed included) and ``failed``."""
+
+    total: int
+    before: int
+    done: int = 0
+    failed: int = 0
+
+    @property
+    def to_run(self) -> int:
+        """Runs this session had to run."""
+        return self.total - self.before
+
+
+@contextlib.contextmanager
+def results_folder(sweep: Sweep, folder: Path, *, overwrite: bool = False) -> Iterator[Path]:
+    """The sweep's results folder, created, checked to belong to the sweep and locked against a
+    second writer while the block runs. ``overwrite`` empties a folder of another sweep or run."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ResultsError(f"{folder}: another sweep is writing to this folder") from None
+        manifest = read_manifest(folder)
+        if overwrite:
+            for p in parts(folder):
+                p.unlink()
+            manifest = None
+        elif manifest is None and parts(folder):
+            raise ResultsError(f"{folder}: holds part files but no sweep.json: not a sweep's results folder")
+        elif manifest is not None and manifest.get("fingerprint") != sweep.fingerprint:
+            raise ResultsError(
+                f"{folder}: holds the results of another sweep ({manifest.get('name')!r}, or this one before "
+                "its scenario or [set] changed): choose another --out, or --overwrite to replace them")
+        for tmp in leftovers(folder):
+            tmp.unlink()
+        if manifest is None:
+            write_manifest(folder, {"name": sweep.name, "file": None if sweep.path is None else str(sweep.path),
+                                    "scenario": sweep.scenario, "fingerprint": sweep.fingerprint,
+                                    "version": __version__})
+        yield folder
+
+
+def pending(sweep: Sweep, folder: Path, *, retry_failed: bool = False) -> list[Run]:
+    """The sweep's runs the folder has no row of (or only a failed one, with ``retry_failed``)."""
+    table = read_results(folder)
+    keys = table.column("run").to_pylist()
+    if retry_failed:
+        errors = table.column("error").to_pylist()
+        keys = [k for k, e in zip(keys, errors, strict=True) if e is None]
+    done = set(keys)
+    return [run for run in sweep.runs if run.key not in done]
+
+
+def run_sweep(
+    sweep: Sweep,
+    folder: Path,
+    client: Client,
+    *,
+    retry_failed: bool = False,
+    overwrite: bool = False,
+    progress: Callable[[Outcome], None] | None = None,
+) -> Outcome:
+    """Run what the results folder lacks of the sweep on ``client``'s cluster, writing each batch
+    of finished runs as a part file; at the end the parts are merged into one.
+
+    ``overwrite`` first deletes the folder's results; ``progress`` is called with the counts after
+    each batch. On ``KeyboardInterrupt`` the tasks
+    still queued are cancelled and the interrupt propagates; what finished is in the folder.
+    """
+    from distributed import as_completed
+
+    with results_folder(sweep, folder, overwrite=overwrite):
+        todo = pending(sweep, folder, retry_failed=retry_failed)
+        outcome = Outcome(total=len(sweep.runs), before=len(sweep.runs) - len(todo))
+        row_schema = schema(sweep.kinds)
+        if progress is not None:
+            progress(outcome)
+        keys = [f"flocklab-sweep-{sweep.fingerprint}-{run.key}" for run in todo]
+        futures = client.map(run_one, [run.scenario for run in todo], key=keys) if todo else []
+        runs = dict(zip(keys, todo, strict=True))
+        try:
+            for batch in as_completed(futures).batches():
+                rows = [_row(runs.pop(f.key), f) for f in batch]
+                write_part(folder, pa.Table.from_pylist(rows, schema=row_schema))
+                outcome.done += len(rows)
+                outcome.failed += sum(r["error"] is not None for r in rows)
+                if progress is not None:
+                    progress(outcome)
+        except BaseException:
+            client.cancel(futures)
+            raise
+        if len(parts(folder)) > 1:
+            _merge(folder)
+    return outcome
+
+
+def _row(run: Run, future: Any) -> dict[str, Any]:
+    if future.status == "error":
+        exc = future.exception()
+        return row(run.key, run.seed, run.params, None, f"{type(exc).__name__}: {exc}")
+    if future.status != "finished":
+        return row(run.key, run.seed, run.params, None, f"the task was {future.status} by the scheduler")
+    return row(run.key, run.seed, run.params, future.result(), None)
+
+
+def _merge(folder: Path) -> None:
+    """Replace the part files by one holding every row (written before the old ones go, so a
+    crash in between leaves duplicates the reader resolves, never a loss)."""
+    old = parts(folder)
+    write_part(folder, read_results(folder))
+    for p in old:
+        p.unlink()
