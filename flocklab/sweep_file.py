@@ -367,6 +367,11 @@ def _blame(exc: ConfigError, changes: Mapping[str, Any], where: Any) -> str:
         for field in candidates:
             if field in changes:
                 return f"field '{where(field)}' = {_shown(changes[field])}: scenario {text}"
+    if table:  # a parameter class's own message: "[noise] MeasurementNoise.delay_ticks must be ..."
+        for field in changes:
+            head, _, leaf = field.rpartition(".")
+            if head == table.group(1) and re.search(rf"\b{re.escape(leaf)}\b", text):
+                return f"field '{where(field)}' = {_shown(changes[field])}: scenario {text}"
     listed = ", ".join(f"{f} = {_shown(v)}" for f, v in changes.items())
     return f"with {listed}: scenario {text}" if listed else f"scenario {text}"
 

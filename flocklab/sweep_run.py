@@ -22,6 +22,8 @@ import contextlib
 import fcntl
 import logging
 import os
+import signal
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,10 +81,26 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None) -> 
         return
     n = workers if workers is not None else os.cpu_count() or 1
     # The workers' own error log would repeat every failed task on the terminal: the sweep
-    # records the errors in its rows.
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=logging.CRITICAL) as cluster, Client(cluster) as client:
+    # records the errors in its rows. A Ctrl-C on the terminal reaches the whole process group:
+    # the worker processes start with SIGINT ignored (inherited), so that only this process
+    # handles it and closes the cluster, without a traceback from each worker.
+    with _sigint_ignored():
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.CRITICAL)
+    with cluster, Client(cluster) as client:
         yield client
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 @dataclass
