@@ -85,8 +85,9 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None) -> 
     # the worker processes start with SIGINT ignored (inherited), so that only this process
     # handles it and closes the cluster, without a traceback from each worker.
     with _sigint_ignored():
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.CRITICAL)
+        # The scheduler's HTTP server listens on a free port, not 8787 (other clusters may hold it).
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               scheduler_kwargs={"dashboard": False}, silence_logs=logging.CRITICAL)
     with cluster, Client(cluster) as client:
         yield client
 

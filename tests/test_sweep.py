@@ -1,0 +1,161 @@
+"""``flocklab sweep`` on real local Dask clusters: failed tasks, determinism across worker counts,
+kill and resume, Ctrl-C.
+
+The clusters are opened by fixtures (closed when the test ends, also when it fails); the command
+line runs in subprocesses started by the ``spawn`` fixture, which kills their whole process group
+(the cluster's worker processes included) at teardown.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import pyarrow as pa
+import pytest
+
+from flocklab import scenario as scen
+from flocklab.commands.sim import checked_report
+from flocklab.sweep_file import Sweep, load
+from flocklab.sweep_results import FIGURES, MEASURED, parts, read_results
+from flocklab.sweep_run import dask_client, run_sweep
+
+REPO = Path(__file__).resolve().parent.parent
+
+QUICK = 'scenario = "paper-7"\n[set]\nvehicle.model = "integrator"\n'
+
+
+@pytest.fixture(scope="module")
+def two_workers() -> Iterator:
+    """A local cluster of 2 worker processes, shared by the tests of this module."""
+    with dask_client(workers=2) as client:
+        yield client
+
+
+def _sweep(tmp_path: Path, text: str) -> tuple[Path, Sweep]:
+    path = tmp_path / "sweep.toml"
+    path.write_text(text, encoding="utf-8")
+    return path, load(str(path))
+
+
+def _computed(table: pa.Table) -> pa.Table:
+    """The table without the measured columns (wall time)."""
+    return table.drop_columns(list(MEASURED))
+
+
+def test_a_failing_task_is_recorded_and_the_others_finish(tmp_path: Path, two_workers) -> None:
+    # A start reach just above the minimum spacing leaves a shell too thin to place 7 robots in:
+    # the file is valid, the run raises in the random start.
+    _, sweep = _sweep(tmp_path, QUICK.replace("[set]", "seeds = 2\n[set]\nsteps = 20")
+                      + "[grid]\nstart.reach = [0.0801, 0.27]\n")
+    seen = []
+    outcome = run_sweep(sweep, tmp_path / "out", two_workers, progress=lambda o: seen.append((o.done, o.failed)))
+    assert (outcome.total, outcome.before, outcome.done, outcome.failed) == (4, 0, 4, 2)
+    assert seen[0] == (0, 0) and seen[-1] == (4, 2)
+    table = read_results(tmp_path / "out")
+    rows = table.to_pylist()
+    assert [r["param.start.reach"] for r in rows] == [0.0801, 0.0801, 0.27, 0.27]
+    for failed in rows[:2]:
+        assert failed["error"].startswith("ConfigError: cannot place 7 robots 0.08 m apart")
+        assert all(failed[k] is None for k in FIGURES)
+    for good in rows[2:]:
+        assert good["error"] is None and good["steps"] == 20
+    assert len(parts(tmp_path / "out")) == 1  # merged at the end
+    # Run again: nothing to do; with --retry-failed only the failed ones run (and fail again).
+    assert run_sweep(sweep, tmp_path / "out", two_workers).done == 0
+    again = run_sweep(sweep, tmp_path / "out", two_workers, retry_failed=True)
+    assert (again.before, again.done, again.failed) == (2, 2, 2)
+    assert read_results(tmp_path / "out").num_rows == 4
+
+
+@pytest.mark.slow
+def test_the_same_rows_with_one_and_two_workers(tmp_path: Path, two_workers) -> None:
+    _, sweep = _sweep(tmp_path, QUICK.replace("[set]", "seeds = 3\n[set]\nsteps = 150")
+                      + "[grid]\nr = [0.3, 0.35]\nnsb.lambda_lattice = [0.3, 0.6]\n")
+    run_sweep(sweep, tmp_path / "two", two_workers)
+    with dask_client(workers=1) as one:
+        run_sweep(sweep, tmp_path / "one", one)
+    a, b = read_results(tmp_path / "one"), read_results(tmp_path / "two")
+    assert a.num_rows == b.num_rows == 12
+    assert _computed(a).equals(_computed(b))
+    # Each row holds what `flocklab sim --json` computes for its scenario, bit for bit.
+    run = sweep.runs[5]
+    direct = checked_report(run.scenario, scen.simulate_scenario(run.scenario))
+    got = next(r for r in a.to_pylist() if r["run"] == run.key)
+    assert {k: got[k] for k in FIGURES if k not in MEASURED} == {k: direct[k] for k in FIGURES if k not in MEASURED}
+
+
+def _start(spawn, path: Path, out: Path, *extra: str):
+    env = os.environ | {"PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    return spawn([sys.executable, "-m", "flocklab", "sweep", str(path), "--out", str(out), *extra], env=env)
+
+
+def _wait_for_parts(out: Path, child, count: int, timeout: float = 180.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not (out.is_dir() and len(parts(out)) >= count):
+        assert child.poll() is None, f"the sweep ended early: {child.communicate()}"
+        assert time.monotonic() < deadline, "the sweep wrote no results in time"
+        time.sleep(0.05)
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_half_way_resumes_and_holds_every_run_once(tmp_path: Path, spawn, two_workers) -> None:
+    path, sweep = _sweep(tmp_path, QUICK.replace("[set]", "seeds = 8\n[set]\nsteps = 300")
+                         + "[grid]\nr = [0.3, 0.35]\n")
+    out = tmp_path / "out"
+    child = _start(spawn, path, out, "--workers", "1")
+    _wait_for_parts(out, child, 3)
+    os.killpg(child.pid, signal.SIGKILL)
+    child.communicate()
+    with warnings.catch_warnings(record=True):  # a part being written may be left half-done
+        warnings.simplefilter("always")
+        saved = read_results(out).num_rows
+    assert 3 <= saved < len(sweep.runs)
+    outcome = run_sweep(sweep, out, two_workers)
+    assert (outcome.before, outcome.done) == (saved, len(sweep.runs) - saved)
+    table = read_results(out)
+    keys = table.column("run").to_pylist()
+    assert sorted(keys) == sorted(r.key for r in sweep.runs) and len(set(keys)) == len(keys)
+    run_sweep(sweep, tmp_path / "fresh", two_workers)
+    assert _computed(table).equals(_computed(read_results(tmp_path / "fresh")))
+
+
+def _live_members(group: int, timeout: float = 20.0) -> list[int]:
+    """Processes of a process group that are still running (not zombies awaiting their reaper),
+    after waiting up to ``timeout`` seconds for them to end."""
+    deadline = time.monotonic() + timeout
+    while True:
+        live = []
+        for entry in Path("/proc").iterdir():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            if int(fields[2]) == group and fields[0] != "Z":
+                live.append(int(entry.name))
+        if not live or time.monotonic() > deadline:
+            return live
+        time.sleep(0.1)
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_cluster_and_says_how_to_resume(tmp_path: Path, spawn) -> None:
+    path, sweep = _sweep(tmp_path, QUICK.replace("[set]", "seeds = 30\n[set]\nsteps = 300"))
+    out = tmp_path / "out"
+    child = _start(spawn, path, out, "--workers", "2")
+    _wait_for_parts(out, child, 2)
+    os.killpg(child.pid, signal.SIGINT)  # what a Ctrl-C on the terminal does: the whole group
+    stdout, stderr = child.communicate(timeout=60)
+    assert child.returncode == 130, stderr
+    assert "run the same command again to resume" in stderr and "Traceback" not in stderr
+    assert _live_members(child.pid) == []  # no worker process outlived it
+    resumed = _start(spawn, path, out, "--workers", "2", "--json")
+    stdout, stderr = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, stderr
+    assert f'"rows": {len(sweep.runs)}' in stdout
+    assert read_results(out).num_rows == len(sweep.runs)
