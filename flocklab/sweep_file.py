@@ -169,6 +169,7 @@ def from_mapping(data: Mapping[str, Any], *, path: Path | None = None) -> Sweep:
 def run_key(params: Mapping[str, Value], seed: int) -> str:
     """The stable key of a run: ``field=value`` sorted by field (values as JSON), then the seed.
 
+    >>> from flocklab.sweep_file import run_key
     >>> run_key({"r": 0.3, "vehicle.model": "integrator", "agents": 7}, 2)
     'agents=7;r=0.3;vehicle.model="integrator";seed=2'
     """

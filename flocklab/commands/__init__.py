@@ -35,6 +35,7 @@ COMMANDS: dict[str, str] = {
     "robots": "check, drive and stop Khepera II robots over their serial links, or emulate some",
     "run": "run an experiment file (cameras, robots, controller, recording)",
     "sim": "run a flocking scenario in the kinematic simulator",
+    "sweep": "run a scenario over parameters and seeds on a Dask cluster, results in Parquet",
     "track": "track the robots' markers and print their poses",
 }
 """Command name -> its one-line help in ``flocklab --help``; the module is ``flocklab.commands.NAME``."""

@@ -14,13 +14,14 @@ from pathlib import Path
 from typing import Any
 
 from flocklab.cli import CliError, write_stdout
+from flocklab.commands import add_command
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sweep`` sub-command."""
-    parser = subparsers.add_parser(
+    parser = add_command(
+        subparsers,
         "sweep",
-        help="run a scenario over parameters and seeds on a Dask cluster, results in Parquet",
         description="Run every (parameter set, seed) of a sweep file as a task on Dask (a local "
         "cluster by default, one worker per core), write one Parquet row per run as the runs "
         "finish, and print the success rate and the spread of convergence time and E/d^2 per "
