@@ -35,6 +35,7 @@ from flocklab import __version__
 from flocklab import scenario as scen
 from flocklab.sweep_file import Run, Sweep
 from flocklab.sweep_results import (
+    MANIFEST,
     ResultsError,
     leftovers,
     parts,
@@ -130,17 +131,11 @@ def results_folder(sweep: Sweep, folder: Path, *, overwrite: bool = False) -> It
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise ResultsError(f"{folder}: another sweep is writing to this folder") from None
-        manifest = read_manifest(folder)
         if overwrite:
             for p in parts(folder):
                 p.unlink()
-            manifest = None
-        elif manifest is None and parts(folder):
-            raise ResultsError(f"{folder}: holds part files but no sweep.json: not a sweep's results folder")
-        elif manifest is not None and manifest.get("fingerprint") != sweep.fingerprint:
-            raise ResultsError(
-                f"{folder}: holds the results of another sweep ({manifest.get('name')!r}, or this one before "
-                "its scenario or [set] changed): choose another --out, or --overwrite to replace them")
+            (folder / MANIFEST).unlink(missing_ok=True)
+        manifest = check_folder(sweep, folder)
         for tmp in leftovers(folder):
             tmp.unlink()
         if manifest is None:
@@ -148,6 +143,22 @@ def results_folder(sweep: Sweep, folder: Path, *, overwrite: bool = False) -> It
                                     "scenario": sweep.scenario, "fingerprint": sweep.fingerprint,
                                     "version": __version__})
         yield folder
+
+
+def check_folder(sweep: Sweep, folder: Path) -> dict[str, Any] | None:
+    """The manifest of a results folder (``None`` for a new or empty one), checked to be the
+    sweep's: a folder of another sweep (or of this one before its scenario or ``[set]``
+    changed) is a :class:`ResultsError`."""
+    if not folder.is_dir():
+        return None
+    manifest = read_manifest(folder)
+    if manifest is None and parts(folder):
+        raise ResultsError(f"{folder}: holds part files but no sweep.json: not a sweep's results folder")
+    if manifest is not None and manifest.get("fingerprint") != sweep.fingerprint:
+        raise ResultsError(
+            f"{folder}: holds the results of another sweep ({manifest.get('name')!r}, or this one before "
+            "its scenario or [set] changed): choose another --out, or --overwrite to replace them")
+    return manifest
 
 
 def pending(sweep: Sweep, folder: Path, *, retry_failed: bool = False) -> list[Run]:

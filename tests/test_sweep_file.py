@@ -126,3 +126,17 @@ def test_the_command_line_starts_without_dask() -> None:
             "if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_a_results_folder_of_another_sweep_is_refused_before_any_cluster(tmp_path: Path,
+                                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    from flocklab.sweep_results import write_manifest
+
+    path = _write(tmp_path, QUICK)
+    (tmp_path / "out").mkdir()
+    write_manifest(tmp_path / "out", {"name": "other", "fingerprint": "0123"})
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"flocklab sweep: error: --out: {tmp_path / 'out'}: holds the results of another sweep ('other'")
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--dry-run", "--overwrite"]) == 0
+    assert capsys.readouterr().out.endswith(f"2 to run into {tmp_path / 'out'}\n")

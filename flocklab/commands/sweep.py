@@ -7,6 +7,7 @@ distributed come in with :func:`run`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import warnings
@@ -77,9 +78,11 @@ def _run(args: argparse.Namespace, sweep: Any, out: Path) -> int:
 
     from flocklab.progress import Progress
     from flocklab.sweep_results import read_results
-    from flocklab.sweep_run import ClusterError, Outcome, dask_client, pending, run_sweep
+    from flocklab.sweep_run import ClusterError, Outcome, check_folder, dask_client, pending, run_sweep
     from flocklab.sweep_summary import summarise, table_text
 
+    if not args.overwrite:
+        check_folder(sweep, out)
     if args.dry_run:
         fresh = not out.is_dir() or args.overwrite
         todo = len(sweep.runs) if fresh else len(pending(sweep, out, retry_failed=args.retry_failed))
@@ -88,25 +91,32 @@ def _run(args: argparse.Namespace, sweep: Any, out: Path) -> int:
                      f"{todo} to run into {out}\n")
         return 0
     state = Outcome(total=len(sweep.runs), before=0)
-    bar = Progress(0, "sweep")
-
-    def progress(outcome: Outcome) -> None:
-        state.__dict__.update(outcome.__dict__)
-        bar.note = f"{outcome.failed} failed" + (f", {outcome.before} done before" if outcome.before else "")
-        bar.update_to(outcome.done, outcome.to_run)
-
     nothing_to_do = out.is_dir() and not args.overwrite and not pending(sweep, out, retry_failed=args.retry_failed)
-    try:
-        if not nothing_to_do:  # a cluster takes seconds to start: none for a finished sweep
-            with bar, dask_client(workers=args.workers, scheduler=args.scheduler) as client:
-                run_sweep(sweep, out, client, retry_failed=args.retry_failed, progress=progress,
-                          overwrite=args.overwrite)
-    except ClusterError as exc:
-        raise CliError(f"--scheduler: {exc}", 1) from None
-    except KeyboardInterrupt:
-        print(f"flocklab sweep: interrupted: {state.before + state.done} of {state.total} runs are in {out}; "
-              f"run the same command again to resume", file=sys.stderr)
-        return 130
+    with contextlib.ExitStack() as bar_stack:
+        # The bar starts with the first counts, once the cluster is up: its start-up (seconds)
+        # would spoil the estimate of the time left.
+        bars: list[Progress] = []
+
+        def progress(outcome: Outcome) -> None:
+            nonlocal state
+            state = outcome
+            if not bars:
+                bars.append(bar_stack.enter_context(Progress(outcome.to_run, "sweep")))
+            bars[0].note = f"{outcome.failed} failed" + (f", {outcome.before} done before" if outcome.before else "")
+            bars[0].update_to(outcome.done, outcome.to_run)
+
+        try:
+            if not nothing_to_do:  # a cluster takes seconds to start: none for a finished sweep
+                with dask_client(workers=args.workers, scheduler=args.scheduler) as client:
+                    run_sweep(sweep, out, client, retry_failed=args.retry_failed, overwrite=args.overwrite,
+                              progress=progress)
+        except ClusterError as exc:
+            raise CliError(f"--scheduler: {exc}", 1) from None
+        except KeyboardInterrupt:
+            bar_stack.close()
+            print(f"flocklab sweep: interrupted: {state.before + state.done} of {state.total} runs are in {out}; "
+                  "run the same command again to resume", file=sys.stderr)
+            return 130
     table = read_results(out)
     # The folder may hold runs of a larger grid this file no longer names: they are not summed up.
     table = table.filter(pc.is_in(table.column("run"), value_set=pa.array([r.key for r in sweep.runs])))
