@@ -7,10 +7,10 @@ The sweep is paper-30 (30 unicycles) for ``--steps`` ticks of 100 ms (60 s by de
 (:func:`flocklab.sweep_run.run_one`, rows built as the sweep builds them). Then, for each worker
 count, a local cluster is started and its workers import flocklab (the "start" column, paid once
 per sweep), and :func:`flocklab.sweep_run.run_sweep` runs every run into a fresh results folder,
-part files and final merge included. It prints the wall time of each, the speed-up against one
-worker, the Dask overhead per run against the loop (one worker's time minus the loop's, per run,
-as a share of the loop's time per run), and whether the rows (all but the measured wall time)
-equal the loop's.
+part files and final merge included. It prints the wall time of each, the worker time per run
+spent outside the simulation, the speed-up against one worker, the Dask overhead against the loop
+(the sweep's wall time against the loop's: for one worker, the cost of Dask per run), and whether
+the rows (all but the measured wall time) equal the loop's.
 
 numpy runs single-threaded here and in the workers (distributed sets the thread variables of its
 worker processes too).
@@ -62,7 +62,7 @@ def main() -> int:
         (root / "loop").mkdir()
         write_part(root / "loop", pa.Table.from_pylist(rows, schema=schema(sweep.kinds)))
         reference = read_results(root / "loop").drop_columns(list(MEASURED))
-        results = [("loop in one process", None, loop_s, True)]
+        results = [("loop in one process", None, loop_s, True, 1, sum(r["wall_time"] for r in rows))]
         for n in counts:
             t0 = time.perf_counter()
             with dask_client(workers=n) as client:
@@ -71,17 +71,23 @@ def main() -> int:
                 t0 = time.perf_counter()
                 run_sweep(sweep, root / f"w{n}", client)
                 wall_s = time.perf_counter() - t0
-            equal = read_results(root / f"w{n}").drop_columns(list(MEASURED)).equals(reference)
-            results.append((f"dask, {n} worker{'s' if n > 1 else ''}", start_s, wall_s, equal))
-    one = next((wall for name, _, wall, _ in results if name == "dask, 1 worker"), None)
-    print(f"\n{'':22}{'start (s)':>10}{'wall (s)':>10}{'ms/run':>9}{'speed-up':>10}{'overhead':>10}  rows equal")
-    for name, start_s, wall_s, equal in results:
+            table = read_results(root / f"w{n}")
+            equal = table.drop_columns(list(MEASURED)).equals(reference)
+            in_sim = sum(table.column("wall_time").to_pylist())
+            results.append((f"dask, {n} worker{'s' if n > 1 else ''}", start_s, wall_s, equal, n, in_sim))
+    one = next((r[2] for r in results if r[0] == "dask, 1 worker"), None)
+    print(f"\n{'':22}{'start (s)':>10}{'wall (s)':>10}{'ms/run':>9}{'outside':>9}{'speed-up':>10}{'overhead':>10}"
+          "  rows equal")
+    for name, start_s, wall_s, equal, n, in_sim in results:
+        outside = f"{1000 * (n * wall_s - in_sim) / args.runs:.0f}"
         speed = f"{one / wall_s:.2f}x" if one is not None and start_s is not None else "-"
         overhead = f"{100 * (wall_s - loop_s) / loop_s:+.1f}%" if start_s is not None else "-"
         start = "-" if start_s is None else f"{start_s:.1f}"
-        print(f"{name:22}{start:>10}{wall_s:>10.1f}{1000 * wall_s / args.runs:>9.0f}{speed:>10}{overhead:>10}"
+        print(f"{name:22}{start:>10}{wall_s:>10.1f}{1000 * wall_s / args.runs:>9.0f}{outside:>9}{speed:>10}{overhead:>10}"
               f"  {'yes' if equal else 'NO'}")
-    print("\nspeed-up: against 1 worker; overhead: the cluster's time per run against the loop's "
+    print("\nms/run: wall time per run; outside: worker time per run (workers x wall) not spent inside the "
+          "simulation (the rows' wall_time): scheduling, transfers, part files, idle workers at the end; "
+          "speed-up: against 1 worker; overhead: the sweep's wall time against the loop's "
           "(targets: >= 1.8x on 2 cores, < 5 % on 1 worker)")
     return 0 if all(equal for *_, equal in results) else 1
 
