@@ -147,6 +147,8 @@ def from_mapping(data: Mapping[str, Any], *, path: Path | None = None) -> Sweep:
     sets = _sets(data)
     fields = tuple(dict.fromkeys([f for f, _ in grid] + [f for s in sets for f in s]))
     for field in fields:
+        if field in dict(grid) and any(field in entry for entry in sets):
+            raise ConfigError(f"field 'grid.{field}' is also in [[sets]]: give it one place")
         if field in dict(fixed):
             where = "grid" if field in dict(grid) else "sets"
             raise ConfigError(f"field '{where}.{field}' is also in [set]: give it one place")
@@ -157,8 +159,9 @@ def from_mapping(data: Mapping[str, Any], *, path: Path | None = None) -> Sweep:
     base_name = get(base_data, "name", str, base_path.stem)
     base = _build(base_data, dict(fixed), base_name, lambda f: f"set.{f}")
     runs = []
+    points = len(combos) // max(1, len(sets))
     for k, params in enumerate(combos):
-        where = _where(params, grid, k if sets else None)
+        where = _where(params, grid, k // points if sets else None)
         scenario = _build(base_data, {**dict(fixed), **params}, base_name, where)
         for s in seeds:
             runs.append(Run(run_key(params, s), s, params, dataclasses.replace(scenario, seed=s)))

@@ -47,7 +47,9 @@ def _write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
      "field 'grid.vehicle.model' = 'bicycle'"),
     ("sets = 3\n" + QUICK, "field 'sets' must be an array of tables"),
     (QUICK + "[[sets]]\n", "field 'sets[0]' names no field"),
-    (QUICK + "[[sets]]\nr = 0.3\n[[sets]]\nr = 0.1\n", "field 'sets[1].r' = 0.1: scenario field 'r'"),
+    (QUICK + "[grid]\nnsb.lambda_lattice = [0.2, 0.3]\n[[sets]]\nr = 0.3\n[[sets]]\nr = 0.1\n",
+     "field 'sets[1].r' = 0.1: scenario field 'r'"),
+    (QUICK + "[grid]\nr = [0.3]\n[[sets]]\nr = 0.35\n", "field 'grid.r' is also in [[sets]]"),
     (QUICK.replace("steps = 20", "steps = 0"), "field 'set.steps' = 0: scenario field 'steps' = 0 must be"),
     (QUICK + "[grid]\nnoise.delay_ticks = [0, -1]\n", "field 'grid.noise.delay_ticks' = -1"),
 ])
