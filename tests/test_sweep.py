@@ -144,12 +144,16 @@ def _live_members(group: int, timeout: float = 20.0) -> list[int]:
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_the_cluster_and_says_how_to_resume(tmp_path: Path, spawn) -> None:
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_ctrl_c_stops_the_cluster_and_says_how_to_resume(tmp_path: Path, spawn, how: str) -> None:
     path, sweep = _sweep(tmp_path, QUICK.replace("[set]", "seeds = 30\n[set]\nsteps = 300"))
     out = tmp_path / "out"
     child = _start(spawn, path, out, "--workers", "2")
     _wait_for_parts(out, child, 2)
-    os.killpg(child.pid, signal.SIGINT)  # what a Ctrl-C on the terminal does: the whole group
+    if how == "ctrl-c":
+        os.killpg(child.pid, signal.SIGINT)  # what a Ctrl-C on the terminal does: the whole group
+    else:
+        os.kill(child.pid, signal.SIGTERM)  # a kill, or a batch system ending the job
     stdout, stderr = child.communicate(timeout=60)
     assert child.returncode == 130, stderr
     assert "run the same command again to resume" in stderr and "Traceback" not in stderr

@@ -9,8 +9,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import signal
 import sys
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -107,7 +109,7 @@ def _run(args: argparse.Namespace, sweep: Any, out: Path) -> int:
 
         try:
             if not nothing_to_do:  # a cluster takes seconds to start: none for a finished sweep
-                with dask_client(workers=args.workers, scheduler=args.scheduler) as client:
+                with _terminate_as_interrupt(), dask_client(workers=args.workers, scheduler=args.scheduler) as client:
                     run_sweep(sweep, out, client, retry_failed=args.retry_failed, overwrite=args.overwrite,
                               progress=progress)
         except ClusterError as exc:
@@ -129,3 +131,18 @@ def _run(args: argparse.Namespace, sweep: Any, out: Path) -> int:
         write_stdout(f"sweep {sweep.name}: {table.num_rows} of {len(sweep.runs)} runs in {out} "
                      f"({state.done} run now, {state.failed} of them failed)\n" + table_text(entries) + "\n")
     return 0
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """Within the block SIGTERM and SIGHUP (a ``kill``, a closed terminal, a batch system's end of
+    job) interrupt as Ctrl-C does: the queued runs are cancelled and the cluster is closed."""
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, interrupt) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
