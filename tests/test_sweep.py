@@ -8,6 +8,7 @@ line runs in subprocesses started by the ``spawn`` fixture, which kills their wh
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
@@ -20,6 +21,7 @@ import pyarrow as pa
 import pytest
 
 from flocklab import scenario as scen
+from flocklab.cli import main
 from flocklab.commands.sim import checked_report
 from flocklab.sweep_file import Sweep, load
 from flocklab.sweep_results import FIGURES, MEASURED, parts, read_results
@@ -163,3 +165,19 @@ def test_ctrl_c_stops_the_cluster_and_says_how_to_resume(tmp_path: Path, spawn, 
     assert resumed.returncode == 0, stderr
     assert f'"rows": {len(sweep.runs)}' in stdout
     assert read_results(out).num_rows == len(sweep.runs)
+
+
+def test_the_command_line_on_an_existing_scheduler(tmp_path: Path, two_workers,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    path, sweep = _sweep(tmp_path, QUICK.replace("[set]", "seeds = 2\n[set]\nsteps = 20")
+                         + "[grid]\nvehicle.dither = [true, false]\n")
+    argv = ["sweep", str(path), "--scheduler", two_workers.scheduler.address, "--out", str(tmp_path / "out")]
+    assert main([*argv, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert (data["runs"], data["rows"], data["ran"], data["failed_now"]) == (4, 4, 4, 0)
+    assert [(e["field"], e["value"], e["runs"]) for e in data["summary"]] == [
+        (None, None, 4), ("vehicle.dither", False, 2), ("vehicle.dither", True, 2)]
+    assert main(argv) == 0  # nothing left to run: the summary again, as a table
+    out = capsys.readouterr().out
+    assert out.startswith(f"sweep sweep: 4 of 4 runs in {tmp_path / 'out'} (0 run now, 0 of them failed)\n")
+    assert "vehicle.dither  False" in out
