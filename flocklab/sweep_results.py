@@ -177,7 +177,7 @@ def read_results(path: str | Path) -> pa.Table:
         if path.is_file():
             raise ResultsError(f"{path}: not a readable Parquet file")
         return schema({}).empty_table()
-    table = pa.concat_tables(tables, promote_options="default")
+    table = pa.concat_tables(tables, promote_options="permissive")
     table = _last_of_each_run(table)
     return table.take(_order(table))
 

@@ -125,7 +125,12 @@ class Outcome:
 def results_folder(sweep: Sweep, folder: Path, *, overwrite: bool = False) -> Iterator[Path]:
     """The sweep's results folder, created, checked to belong to the sweep and locked against a
     second writer while the block runs. ``overwrite`` empties a folder of another sweep or run."""
-    folder.mkdir(parents=True, exist_ok=True)
+    if folder.exists() and not folder.is_dir():
+        raise ResultsError(f"{folder}: is a file, not a results folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ResultsError(f"{folder}: cannot create the results folder ({exc.strerror or exc})") from None
     with open(folder / ".lock", "w") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -149,6 +154,8 @@ def check_folder(sweep: Sweep, folder: Path) -> dict[str, Any] | None:
     """The manifest of a results folder (``None`` for a new or empty one), checked to be the
     sweep's: a folder of another sweep (or of this one before its scenario or ``[set]``
     changed) is a :class:`ResultsError`."""
+    if folder.exists() and not folder.is_dir():
+        raise ResultsError(f"{folder}: is a file, not a results folder")
     if not folder.is_dir():
         return None
     manifest = read_manifest(folder)

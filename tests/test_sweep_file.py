@@ -142,3 +142,10 @@ def test_a_results_folder_of_another_sweep_is_refused_before_any_cluster(tmp_pat
     assert err.startswith(f"flocklab sweep: error: --out: {tmp_path / 'out'}: holds the results of another sweep ('other'")
     assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--dry-run", "--overwrite"]) == 0
     assert capsys.readouterr().out.endswith(f"2 to run into {tmp_path / 'out'}\n")
+
+
+def test_an_out_that_is_a_file_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _write(tmp_path, QUICK)
+    (tmp_path / "out").write_text("x")
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err == f"flocklab sweep: error: --out: {tmp_path / 'out'}: is a file, not a results folder\n"
