@@ -116,10 +116,17 @@ def leftovers(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.name.startswith(".part-") and p.name.endswith(".tmp"))
 
 
-def write_part(folder: Path, table: pa.Table) -> Path:
-    """Write rows as the folder's next part file, atomically (temporary file, fsync, rename)."""
+def next_part_number(folder: Path) -> int:
+    """The number of the folder's next part file."""
     existing = parts(folder)
-    number = int(_PART.fullmatch(existing[-1].name).group(1)) + 1 if existing else 1
+    return int(_PART.fullmatch(existing[-1].name).group(1)) + 1 if existing else 1
+
+
+def write_part(folder: Path, table: pa.Table, *, number: int | None = None) -> Path:
+    """Write rows as part file ``number`` (by default the folder's next), atomically: temporary
+    file, fsync, rename. A writer of many parts passes the numbers, sparing a listing each time."""
+    if number is None:
+        number = next_part_number(folder)
     final = folder / f"part-{number:06d}.parquet"
     tmp = folder / f".{final.name}.tmp"
     with open(tmp, "wb") as f:

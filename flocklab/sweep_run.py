@@ -38,6 +38,7 @@ from flocklab.sweep_results import (
     MANIFEST,
     ResultsError,
     leftovers,
+    next_part_number,
     parts,
     read_manifest,
     read_results,
@@ -206,10 +207,12 @@ def run_sweep(
         keys = [f"flocklab-sweep-{sweep.fingerprint}-{run.key}" for run in todo]
         futures = client.map(run_one, [run.scenario for run in todo], key=keys) if todo else []
         runs = dict(zip(keys, todo, strict=True))
+        number = next_part_number(folder)
         try:
             for batch in as_completed(futures).batches():
                 rows = [_row(runs.pop(f.key), f) for f in batch]
-                write_part(folder, pa.Table.from_pylist(rows, schema=row_schema))
+                write_part(folder, pa.Table.from_pylist(rows, schema=row_schema), number=number)
+                number += 1
                 outcome.done += len(rows)
                 outcome.failed += sum(r["error"] is not None for r in rows)
                 if progress is not None:
