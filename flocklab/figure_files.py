@@ -49,6 +49,20 @@ def check_free(paths: Iterable[Path], *, force: bool) -> None:
         raise FileExistsError(f"{taken[0]}: exists; refusing to replace it")
 
 
+def check_plot_dir(out_dir: Path, names: Iterable[str], *, option: str, force: bool, force_flag: str) -> None:
+    """Before the work: refuse (:class:`~flocklab.cli.CliError` naming ``option``) a plot folder that
+    is a file, or that holds one of the figure files when ``force`` (the command's ``force_flag``,
+    named in the message) is false."""
+    from flocklab.cli import CliError
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise CliError(f"{option} {out}: is a file; give a folder for the figures")
+    taken = [p for p in figure_paths(out, names) if p.exists()]
+    if taken and not force:
+        raise CliError(f"{option} {taken[0]}: exists; refusing to replace it (add {force_flag})")
+
+
 def save_figures(figures: Mapping[str, Figure], out_dir: str | Path, *, force: bool = False) -> list[Path]:
     """Write each figure as ``out_dir/<name>.png`` and ``.svg`` (the folder is created); returns the files.
 
@@ -60,12 +74,15 @@ def save_figures(figures: Mapping[str, Figure], out_dir: str | Path, *, force: b
     out = Path(out_dir)
     paths = figure_paths(out, figures)
     check_free(paths, force=force)
+    from matplotlib import rc_context
+
     out.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, fig in figures.items():
-        for ext in FORMATS:
-            path = out / f"{name}.{ext}"
-            # No date in the SVG's metadata: the same run gives the same file.
-            fig.savefig(path, format=ext, dpi=DPI, metadata={"Date": None} if ext == "svg" else None)
-            written.append(path)
+    # No date and a fixed id salt in the SVG: the same data give the same file.
+    with rc_context({"svg.hashsalt": "flocklab"}):
+        for name, fig in figures.items():
+            for ext in FORMATS:
+                path = out / f"{name}.{ext}"
+                fig.savefig(path, format=ext, dpi=DPI, metadata={"Date": None} if ext == "svg" else None)
+                written.append(path)
     return written

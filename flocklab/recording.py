@@ -12,7 +12,7 @@ import dataclasses
 import enum
 import sys
 import tomllib
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -186,16 +186,20 @@ def record_simulation(
     start_time: str | None = None,
     progress: Any = None,
     jpeg_quality: int = DEFAULT_JPEG_QUALITY,
+    on_tick: Callable[[Tick], None] | None = None,
 ) -> RunSummary:
-    """Simulate ``sc`` and record every tick to ``path`` (frames every ``frames_every`` ticks)."""
+    """Simulate ``sc`` and record every tick to ``path`` (frames every ``frames_every`` ticks);
+    ``on_tick`` also receives every tick, after it is recorded."""
     frames = None if frames_every is None else SimFrames(sc, frames_every, jpeg_quality=jpeg_quality)
     ctx = sim_context(sc)
     with Recorder(path, manifest=sim_manifest(sc, frames=frames, argv=argv, start_time=start_time),
                   overwrite=overwrite) as rec:
-        def on_tick(tick: Tick) -> None:
+        def record_tick(tick: Tick) -> None:
             record_sim_tick(rec, tick, ctx, frames.messages(tick) if frames is not None else ())
+            if on_tick is not None:
+                on_tick(tick)
 
-        return scen.simulate_scenario(sc, progress=progress, on_tick=on_tick)
+        return scen.simulate_scenario(sc, progress=progress, on_tick=record_tick)
 
 
 class FrameTap:

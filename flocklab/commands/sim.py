@@ -56,8 +56,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--record-frames-every", type=int, metavar="N",
                         help="with --record or a viewer: also render the two synthetic cameras every N ticks "
                         "and record their JPEG frames (2-D scenarios, at most 30 robots)")
+    parser.add_argument("--plot", type=Path, metavar="DIR",
+                        help="write the run's figures into this folder as PNG and SVG: the paths with the final "
+                        "lattice edges, and E/d^2, delta and components over time (see docs/figures.md)")
     parser.add_argument("--overwrite", action="store_true",
-                        help="replace an existing --record run file or --save recording")
+                        help="replace an existing --record run file, --save recording or --plot figures")
     add_viewer_options(parser)
     parser.set_defaults(handler=run)
 
@@ -199,11 +202,19 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--record-frames-every: needs --record RUN.mcap or a viewer (--save, --spawn, --serve)")
     if every is not None and every < 1:
         raise CliError(f"--record-frames-every {every}: must be >= 1")
+    collector = None
+    if args.plot is not None:
+        from flocklab.figure_files import check_plot_dir
+        from flocklab.figures_run import RUN_FIGURES
+        from flocklab.run_trace import SimTraceCollector
+
+        check_plot_dir(args.plot, RUN_FIGURES, option="--plot", force=args.overwrite, force_flag="--overwrite")
+        collector = SimTraceCollector(sc)
     with tempfile.TemporaryDirectory(prefix="flocklab-sim-") as tmp:
         # The viewer is sent the run's recording (the one asked for, or a temporary one): what it
         # shows is what a replay of the run shows.
         record = args.record if args.record is not None or target is None else Path(tmp) / "run.mcap"
-        summary = _simulate(sc, record, args.overwrite, every)
+        summary = _simulate(sc, record, args.overwrite, every, collector)
         if target is not None:
             from flocklab.run_files import open_run, send_to_viewer
 
@@ -213,6 +224,8 @@ def run(args: argparse.Namespace) -> int:
     if bad:
         raise CliError(f"the run gave non-finite figures ({', '.join(f'{k} = {data[k]}' for k in bad)}): "
                        "the robots left any sensible range; check the scenario's distances and speeds", 1)
+    if collector is not None:
+        _plot(collector.trace(summary), args.plot, force=args.overwrite)
     if args.json:
         text = json.dumps(data, allow_nan=False) + "\n"
     else:
@@ -221,14 +234,25 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _simulate(sc: scen.Scenario, record: Path | None, overwrite: bool, every: int | None) -> RunSummary:
+def _plot(trace: Any, out_dir: Path, *, force: bool) -> None:
+    from flocklab.figures_run import plot_run
+
+    try:
+        plot_run(trace, out_dir, force=force)
+    except (OSError, ValueError) as exc:
+        raise CliError(f"--plot {out_dir}: cannot write the figures ({exc})", 1) from None
+
+
+def _simulate(sc: scen.Scenario, record: Path | None, overwrite: bool, every: int | None,
+              on_tick: Any = None) -> RunSummary:
     try:
         with Progress(sc.steps, "steps") as bar:
             if record is None:
-                return scen.simulate_scenario(sc, progress=bar.update_to)
+                return scen.simulate_scenario(sc, progress=bar.update_to, on_tick=on_tick)
             from flocklab.recording import record_simulation
 
-            return record_simulation(sc, record, overwrite=overwrite, frames_every=every, progress=bar.update_to)
+            return record_simulation(sc, record, overwrite=overwrite, frames_every=every, progress=bar.update_to,
+                                     on_tick=on_tick)
     except ConfigError as exc:
         raise CliError(str(exc), 2) from None
     except ControlError as exc:
