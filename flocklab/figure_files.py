@@ -6,6 +6,7 @@ imported only by the modules that draw, so ``flocklab --help`` never loads it.
 
 >>> import tempfile
 >>> from pathlib import Path
+>>> from flocklab.figure_files import figure_paths
 >>> folder = Path(tempfile.mkdtemp())
 >>> [p.name for p in figure_paths(folder, ["metrics"])]
 ['metrics.png', 'metrics.svg']

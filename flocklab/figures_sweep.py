@@ -13,6 +13,7 @@ other parameters): the share of successful runs and, apart, the share of runs th
 error; the median convergence time of the runs that converged, with bars from the 10th to the 90th
 percentile and every run as a dot. String and boolean parameters get categorical axes.
 
+>>> from flocklab.figures_sweep import run_succeeded
 >>> run_succeeded({"error": None, "components": 1, "collisions": 0, "deviation_energy_normalized": 0.004})
 True
 >>> run_succeeded({"error": "ControlError: ...", "components": None, "collisions": None,

@@ -7,7 +7,7 @@ final r-graph edges (pairs strictly within ``r`` at the last tick, :func:`contro
 the rendez-vous point and the obstacles, and the metric series of every tick (from all robots).
 World frame, metres, seconds.
 
->>> import numpy as np
+>>> from flocklab.run_trace import traced_rows
 >>> traced_rows(7), traced_rows(1000, limit=4)
 (array([0, 1, 2, 3, 4, 5, 6]), array([  0, 333, 666, 999]))
 """
