@@ -27,6 +27,9 @@ if TYPE_CHECKING:
 RUN_FIGURES = ("trajectories", "metrics")
 """Names (file stems) of a run's figures."""
 
+_FEW = 30
+"""Up to this many robots, the trajectory figure is drawn as the paper's (dark edges over the paths)."""
+
 _RASTER_ABOVE = 2000
 """Collections of more items than this are rasterised in the SVG (a vector file of 100 000 dots
 is tens of megabytes and slow to open)."""
@@ -73,7 +76,10 @@ def trajectories_figure(trace: RunTrace) -> Figure:
     fig = new_figure(7.0, 7.5)
     ax = fig.add_subplot()
     n, k = trace.n_robots, len(trace.path_ids)
-    big = n > _RASTER_ABOVE
+    few = n <= _FEW
+    # Of a few robots, the paper's picture: dark edges and end dots over the paths. Of many, the
+    # edges and end positions are the ground, light and thin, under the paths drawn.
+    edge_width, end_size = (1.5, 30) if few else (0.6, 6) if n <= _RASTER_ABOVE else (0.2, 0.5)
 
     for c, rad, clear in zip(trace.obstacle_centres, trace.obstacle_radii, trace.obstacle_clearances, strict=True):
         first = not any(p.get_gid() == "obstacle" for p in ax.patches)
@@ -88,26 +94,25 @@ def trajectories_figure(trace: RunTrace) -> Figure:
         path_label = f"paths of the {n} robots"
     else:
         path_label = f"paths of {k} of {n} robots (evenly spaced ids)"
-    paths = LineCollection([xy[:, j] for j in range(k)], colors=colours, linewidths=1.2 if k <= 30 else 0.6,
-                           alpha=0.9 if k <= 30 else 0.8, zorder=2 if not big else 4, gid="paths", label=path_label,
+    paths = LineCollection([xy[:, j] for j in range(k)], colors=colours, linewidths=1.2 if few else 0.8,
+                           alpha=0.9, zorder=2 if few else 4, gid="paths", label=path_label,
                            rasterized=k * len(trace.t) > 200_000)
     ax.add_collection(paths)
 
-    edges = trace.final_edges
-    seg = trace.final_positions[:, :2][edges] if len(edges) else np.empty((0, 2, 2))
-    # Of many robots, the edges and end positions are the ground (light, under the paths drawn).
-    ax.add_collection(LineCollection(seg, colors="0.15" if not big else "0.7", linewidths=1.5 if not big else 0.2,
-                                     zorder=3 if not big else 1.5, gid="edges",
-                                     label=f"final edges (pairs within r = {trace.r:g} m)",
-                                     rasterized=len(seg) > _RASTER_ABOVE))
+    # The edges are one line broken by NaN between them, not a collection of segments: matplotlib
+    # builds one Path per segment, 4 s for the 190 000 edges of 100 000 robots.
+    ends = trace.final_positions[:, :2][trace.final_edges]  # (E, 2 ends, 2)
+    broken = np.concatenate([ends, np.full((len(ends), 1, 2), np.nan)], axis=1).reshape(-1, 2)
+    ax.plot(broken[:, 0], broken[:, 1], color="0.15" if few else "0.72", linewidth=edge_width,
+            zorder=3 if few else 1.5, gid="edges", label=f"final edges (pairs within r = {trace.r:g} m)",
+            rasterized=len(ends) > _RASTER_ABOVE)
 
     start = _first_finite(xy)
-    ax.scatter(start[:, 0], start[:, 1], s=36 if k <= 30 else 8, facecolors="white", edgecolors=colours,
+    ax.scatter(start[:, 0], start[:, 1], s=36 if few else 8, facecolors="white", edgecolors=colours,
                linewidths=1.2, zorder=4.5, gid="start", label="start" if k == n else f"start ({k} robots)")
     end = trace.final_positions[:, :2]
-    ax.scatter(end[:, 0], end[:, 1], s=30 if not big else 0.5, c="k" if not big else "0.45",
-               zorder=5 if not big else 1.6, gid="end",
-               label="end" if not big else f"end (all {n} robots)", rasterized=big, linewidths=0)
+    ax.scatter(end[:, 0], end[:, 1], s=end_size, c="k" if few else "0.45", zorder=5 if few else 1.6, gid="end",
+               label="end" if k == n else f"end (all {n} robots)", rasterized=n > _RASTER_ABOVE, linewidths=0)
 
     if trace.rendezvous is not None:
         rv = trace.rendezvous[:, :2]

@@ -190,7 +190,6 @@ def trace_from_run(run: RunLog, *, max_paths: int = MAX_PATHS) -> RunTrace:
     title, r, d, threshold = _run_parameters(run)
     robots = sorted(int(i) for i in run.manifest.get("robots") or [])
     chosen = np.asarray(robots, dtype=np.int64)[traced_rows(len(robots), limit=max_paths)]
-    column = {int(i): k for k, i in enumerate(chosen)}
     t: list[float] = []
     paths: list[np.ndarray] = []
     rv: list[np.ndarray] = []
@@ -210,10 +209,10 @@ def trace_from_run(run: RunLog, *, max_paths: int = MAX_PATHS) -> RunTrace:
         dim = 3 if "z" in scene else 2
         xyz = _positions(scene)
         row = np.full((len(chosen), dim), np.nan)
-        for k, i in enumerate(scene["ids"]):
-            c = column.get(int(i))
-            if c is not None:
-                row[c] = xyz[k]
+        ids = np.asarray(scene["ids"], dtype=np.int64)
+        at = np.minimum(np.searchsorted(chosen, ids), max(len(chosen) - 1, 0))
+        drawn = chosen[at] == ids if len(chosen) else np.zeros(len(ids), dtype=bool)
+        row[at[drawn]] = xyz[drawn]
         t.append(tick_t)
         paths.append(row)
         if scene.get("rendezvous") is not None:

@@ -45,9 +45,14 @@ def _pairs_within(p: np.ndarray, r: float) -> set[tuple[int, int]]:
     return {(i, j) for i, j in zip(*np.nonzero(np.triu(close, 1)), strict=True)}
 
 
-def _segments_as_pairs(segments, p: np.ndarray) -> set[tuple[int, int]]:
-    row = {tuple(np.round(q[:2], 12)): k for k, q in enumerate(p)}
-    return {tuple(sorted((row[tuple(np.round(a, 12))], row[tuple(np.round(b, 12))]))) for a, b in segments}
+def _edges_as_pairs(line: Line2D, p: np.ndarray) -> set[tuple[int, int]]:
+    """The pairs of rows of ``p`` an edge line joins (segments separated by NaN)."""
+    xy = np.column_stack(line.get_data()).reshape(-1, 3, 2)
+    assert np.isnan(xy[:, 2]).all()
+    row = {tuple(q[:2]): k for k, q in enumerate(p)}
+    pairs = [tuple(sorted((row[tuple(a)], row[tuple(b)]))) for a, b, _ in xy]
+    assert len(set(pairs)) == len(pairs)
+    return set(pairs)
 
 
 @dataclasses.dataclass
@@ -93,9 +98,7 @@ def _check_figures(figs: dict[str, Figure], truth: _Truth, sc: scen.Scenario, ro
     assert isinstance(end, PathCollection)
     np.testing.assert_array_equal(end.get_offsets(), final[:, :2])
     (edges,) = _artist(traj, "edges")
-    pairs = _pairs_within(final, sc.r)
-    assert len(edges.get_segments()) == len(pairs)
-    assert _segments_as_pairs(edges.get_segments(), final) == pairs
+    assert _edges_as_pairs(edges, final) == _pairs_within(final, sc.r)
     if sc.rendezvous is not None:
         (rv,) = _artist(traj, "rendezvous")
         np.testing.assert_array_equal(np.column_stack(rv.get_data()), [sc.rendezvous[:2]])
@@ -229,7 +232,7 @@ def test_a_demo_run_log_draws_its_scene_edges_and_metrics(tmp_path: Path) -> Non
         np.testing.assert_array_equal(segment, expected)
     final = np.column_stack([scenes[-1]["x"], scenes[-1]["y"]])
     (edges,) = _artist(traj, "edges")
-    assert _segments_as_pairs(edges.get_segments(), final) == _pairs_within(final, r)
+    assert _edges_as_pairs(edges, final) == _pairs_within(final, r)
     (obstacle,) = _artist(traj, "obstacle")
     assert (obstacle.center, obstacle.radius) == ((0.1, 0.0), 0.03)
     (energy,) = _artist(figs["metrics"], "energy_normalized")
