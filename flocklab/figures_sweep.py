@@ -10,8 +10,10 @@ summary keys of ``flocklab sim --json`` (``components``, ``collisions``,
 A run is a success when it ran, ended connected, never collided and ended near a lattice
 (:func:`run_succeeded`). Against each parameter, over all the rows (all seeds and all values of the
 other parameters): the share of successful runs and, apart, the share of runs that failed with an
-error; the median convergence time of the runs that converged, with bars from the 10th to the 90th
-percentile and every run as a dot. String and boolean parameters get categorical axes.
+error; the median convergence time of the runs that ran, with a bar from the 10th to the 90th
+percentile and every run as a dot, a run that never converged counting as an infinite time (drawn
+on a "never" line above the others), as the terminal summary of ``flocklab sweep`` counts it.
+String, boolean and vector parameters, and those with a null value, get categorical axes.
 
 >>> from flocklab.figures_sweep import run_succeeded
 >>> run_succeeded({"error": None, "components": 1, "collisions": 0, "deviation_energy_normalized": 0.004})
@@ -65,13 +67,13 @@ class ParameterStats:
     name:
         The field swept (the column without ``param.``).
     categorical:
-        Whether the values are strings or booleans (drawn on a categorical axis).
+        Whether the axis is categorical: the values are strings, booleans or vectors, or one is null.
     values:
-        The distinct values, sorted (rows where the parameter is null are left out).
+        The distinct values, sorted (vectors as tuples).
     runs, successes, errors:
         ``(V,)`` number of runs, of successful runs, and of runs that failed with an error.
     convergence_times:
-        Per value, the convergence times (s) of the runs that converged.
+        Per value, the convergence time (s) of each run that ran, ``inf`` for a run that never converged.
     """
 
     name: str
@@ -93,14 +95,30 @@ class ParameterStats:
         return self.errors / self.runs
 
     def convergence_quantiles(self) -> np.ndarray:
-        """``(V, 3)`` the 10th, 50th and 90th percentiles of the convergence times, s (NaN where no run converged)."""
-        return np.array([np.percentile(t, [10, 50, 90]) if len(t) else [math.nan] * 3
+        """``(V, 3)`` the 10th, 50th and 90th percentiles of the convergence times (s) of the runs
+        that ran, a run that never converged counting as ``inf``: each the lower of the two
+        middle runs (so ``inf`` only when it is the answer); NaN where no run ran."""
+        return np.array([np.quantile(t, QUANTILES, method="lower") if len(t) else [math.nan] * 3
                          for t in self.convergence_times]).reshape(-1, 3)
+
+    @property
+    def labels(self) -> list[str]:
+        """The values as the axis writes them."""
+        return ["none" if v is None else ", ".join(map(str, v)) if isinstance(v, tuple) else str(v)
+                for v in self.values]
+
+
+QUANTILES = (0.1, 0.5, 0.9)
+"""The quantiles of convergence time drawn: the spread's ends and the median."""
 
 
 def swept_parameters(table: pa.Table) -> list[str]:
     """The fields swept: the ``param.<field>`` columns, in table order."""
     return [c[len(PARAM_PREFIX):] for c in table.column_names if c.startswith(PARAM_PREFIX)]
+
+
+def _hashable(v: Any) -> Any:
+    return tuple(_hashable(x) for x in v) if isinstance(v, list) else v
 
 
 def sweep_stats(table: pa.Table) -> list[ParameterStats]:
@@ -122,23 +140,19 @@ def sweep_stats(table: pa.Table) -> list[ParameterStats]:
     ok = [run_succeeded(r) for r in rows]
     out = []
     for name in names:
-        column = PARAM_PREFIX + name
-        present = [v for v in (r[column] for r in rows) if v is not None]
-        categorical = any(isinstance(v, str | bool) for v in present)
-        values = tuple(sorted(set(present), key=str if categorical else float))
+        column = [_hashable(r[PARAM_PREFIX + name]) for r in rows]
+        categorical = any(v is None or isinstance(v, str | bool | tuple) for v in column)
+        values = tuple(sorted(set(column), key=(lambda v: (v is not None, str(v))) if categorical else float))
         index = {v: k for k, v in enumerate(values)}
         runs, wins, errors = (np.zeros(len(values), dtype=np.int64) for _ in range(3))
         times: list[list[float]] = [[] for _ in values]
-        for r, success in zip(rows, ok, strict=True):
-            v = r[column]
-            if v is None:
-                continue
+        for v, r, success in zip(column, rows, ok, strict=True):
             k = index[v]
             runs[k] += 1
             wins[k] += success
             errors[k] += r["error"] is not None
-            if r["error"] is None and r["convergence_time"] is not None:
-                times[k].append(float(r["convergence_time"]))
+            if r["error"] is None:
+                times[k].append(math.inf if r["convergence_time"] is None else float(r["convergence_time"]))
         out.append(ParameterStats(name, categorical, values, runs, wins, errors,
                                   tuple(np.asarray(t, dtype=float) for t in times)))
     return out
@@ -175,20 +189,35 @@ def parameter_figure(stats: ParameterStats, *, title: str = "") -> Figure:
     runs = ", ".join(str(n) for n in stats.runs) if len(stats.runs) <= 8 else f"{stats.runs.min()}-{stats.runs.max()}"
     rate_ax.set_title((title + "\n" if title else "") + f"against {stats.name} (runs per value: {runs})")
 
+    # A run that never converged is drawn on a "never" line above every finite time; a spread
+    # or median that is infinite reaches that line.
     q = stats.convergence_quantiles()
-    points = [(xk, t) for xk, ts in zip(x, stats.convergence_times, strict=True) for t in ts]
-    pts = np.array(points, dtype=float).reshape(-1, 2)
-    time_ax.scatter(pts[:, 0], pts[:, 1], s=12, color="tab:blue", alpha=0.35, linewidths=0, gid="convergence_points",
-                    label="each converged run")
+    finite = np.concatenate([t[np.isfinite(t)] for t in stats.convergence_times] + [np.zeros(1)])
+    never = 1.1 * finite.max() if finite.max() > 0 else 1.0
+    points = np.array([(xk, t) for xk, ts in zip(x, stats.convergence_times, strict=True) for t in ts],
+                      dtype=float).reshape(-1, 2)
+    done = np.isfinite(points[:, 1])
+    time_ax.scatter(points[done, 0], points[done, 1], s=12, color="tab:blue", alpha=0.35, linewidths=0,
+                    gid="convergence_points", label="each run")
+    if not done.all():
+        time_ax.axhline(never, color="0.5", linestyle="--", linewidth=0.8)
+        time_ax.scatter(points[~done, 0], np.full((~done).sum(), never), marker="^", s=18, color="tab:orange",
+                        gid="never_converged", label="never converged (drawn on the dashed line, with their count)")
+        for xk, ts in zip(x, stats.convergence_times, strict=True):
+            count = int(np.isinf(ts).sum())
+            if count:
+                time_ax.annotate(str(count), (xk, never), xytext=(5, 3), textcoords="offset points", fontsize="small")
+    low = np.isfinite(q[:, 0])
+    time_ax.vlines(x[low], q[low, 0], np.minimum(q[low, 2], never), color="tab:blue", linewidth=2,
+                   gid="convergence_spread", label="10th to 90th percentile")
     has = np.isfinite(q[:, 1])
-    time_ax.vlines(x[has], q[has, 0], q[has, 2], color="tab:blue", linewidth=2, gid="convergence_spread",
-                   label="10th to 90th percentile")
     time_ax.plot(x[has], q[has, 1], marker="s", linestyle=line, color="navy", gid="convergence_median",
                  label="median")
+    time_ax.set_ylim(0.0, never * 1.08)
     time_ax.set_ylabel("convergence time (s)")
     time_ax.set_xlabel(_axis_label(stats.name))
     if stats.categorical:
-        time_ax.set_xticks(x, [str(v) for v in stats.values])
+        time_ax.set_xticks(x, stats.labels)
         time_ax.set_xlim(-0.5, len(x) - 0.5)
     elif len(x) > 2 and x.min() > 0 and x.max() / x.min() >= 100:
         time_ax.set_xscale("log")

@@ -21,7 +21,9 @@ def _row(run: str, seed: int, lam: float, vehicle: str, *, components=1, collisi
                "convergence_time": convergence, "delta": 0.01, "min_distance": 0.1}
     if error is not None:
         summary = dict.fromkeys(summary)
-    return {"run": run, "seed": seed, "param.nsb.lambda_l": lam, "param.vehicle": vehicle, **summary,
+    rendezvous = {"a": [0.0, 0.0], "b": [0.5, 0.0]}.get(run[0])  # c: free flocking
+    return {"run": run, "seed": seed, "param.nsb.lambda_l": lam, "param.vehicle": vehicle,
+            "param.rendezvous.position": rendezvous, **summary,
             "wall_time": 1.0, "version": "0.1.0", "error": error}
 
 
@@ -36,7 +38,8 @@ def _table() -> pa.Table:
         _row("c0", 0, 0.1, "integrator", convergence=30.0),
     ]
     schema = pa.schema([("run", pa.string()), ("seed", pa.int64()), ("param.nsb.lambda_l", pa.float64()),
-                        ("param.vehicle", pa.string()), ("components", pa.int64()), ("collisions", pa.int64()),
+                        ("param.vehicle", pa.string()), ("param.rendezvous.position", pa.list_(pa.float64())),
+                        ("components", pa.int64()), ("collisions", pa.int64()),
                         ("deviation_energy_normalized", pa.float64()), ("convergence_time", pa.float64()),
                         ("delta", pa.float64()), ("min_distance", pa.float64()), ("wall_time", pa.float64()),
                         ("version", pa.string()), ("error", pa.string())])
@@ -50,7 +53,7 @@ def test_the_success_rule() -> None:
 
 def test_success_and_error_rates_against_a_numeric_and_a_categorical_parameter() -> None:
     figs = sweep_figures(_table())
-    assert sorted(figs) == ["sweep-nsb.lambda_l", "sweep-vehicle"]
+    assert sorted(figs) == ["sweep-nsb.lambda_l", "sweep-rendezvous.position", "sweep-vehicle"]
 
     lam = figs["sweep-nsb.lambda_l"]
     rate_ax, time_ax = lam.axes
@@ -59,14 +62,17 @@ def test_success_and_error_rates_against_a_numeric_and_a_categorical_parameter()
     np.testing.assert_array_equal(success.get_xdata(), [0.1, 0.3, 1.0])
     np.testing.assert_allclose(success.get_ydata(), [1.0, 2 / 3, 0.0])
     np.testing.assert_allclose(errors.get_ydata(), [0.0, 0.0, 1 / 3])
+    # convergence over the runs that ran, never = inf: 0.1 [30], 0.3 [8, 12, inf], 1.0 [5, inf]
     (median,) = [line for line in time_ax.lines if line.get_gid() == "convergence_median"]
     np.testing.assert_array_equal(median.get_xdata(), [0.1, 0.3, 1.0])
-    np.testing.assert_allclose(median.get_ydata(), [30.0, 10.0, 5.0])
+    np.testing.assert_array_equal(median.get_ydata(), [30.0, 12.0, 5.0])
     (points,) = [c for c in time_ax.collections if c.get_gid() == "convergence_points"]
     assert sorted(map(tuple, points.get_offsets())) == [(0.1, 30.0), (0.3, 8.0), (0.3, 12.0), (1.0, 5.0)]
+    (never,) = [c for c in time_ax.collections if c.get_gid() == "never_converged"]
+    assert sorted(map(tuple, never.get_offsets())) == [(0.3, 33.0), (1.0, 33.0)]  # on the line at 1.1 x 30 s
     (spread,) = [c for c in time_ax.collections if c.get_gid() == "convergence_spread"]
-    lows_highs = sorted((s[0, 0], s[0, 1], s[1, 1]) for s in spread.get_segments())
-    np.testing.assert_allclose(lows_highs, [(0.1, 30.0, 30.0), (0.3, 8.4, 11.6), (1.0, 5.0, 5.0)])
+    lows_highs = sorted((seg[0, 0], seg[0, 1], seg[1, 1]) for seg in spread.get_segments())
+    assert lows_highs == [(0.1, 30.0, 30.0), (0.3, 8.0, 12.0), (1.0, 5.0, 5.0)]
     assert time_ax.get_xlabel() == "nsb.lambda_l" and time_ax.get_ylabel() == "convergence time (s)"
 
     veh = figs["sweep-vehicle"]
@@ -77,6 +83,14 @@ def test_success_and_error_rates_against_a_numeric_and_a_categorical_parameter()
     np.testing.assert_array_equal(success.get_xdata(), [0, 1])
     np.testing.assert_allclose(success.get_ydata(), [2 / 4, 1 / 3])
     np.testing.assert_allclose(errors.get_ydata(), [1 / 4, 0.0])
+    (median,) = [line for line in time_ax.lines if line.get_gid() == "convergence_median"]
+    np.testing.assert_array_equal(median.get_ydata(), [30.0, 8.0])  # [12, 30, inf] and [5, 8, inf]
+
+    where = figs["sweep-rendezvous.position"]
+    rate_ax, time_ax = where.axes
+    (success,) = [line for line in rate_ax.lines if line.get_gid() == "success_rate"]
+    assert [t.get_text() for t in time_ax.get_xticklabels()] == ["none", "0.0, 0.0", "0.5, 0.0"]
+    np.testing.assert_allclose(success.get_ydata(), [1.0, 2 / 3, 0.0])
 
 
 def test_stats_count_every_run_once_per_parameter() -> None:
@@ -87,6 +101,7 @@ def test_stats_count_every_run_once_per_parameter() -> None:
 def test_plot_sweep_writes_png_and_svg_per_parameter(tmp_path: Path) -> None:
     written = plot_sweep(_table(), tmp_path / "sweep")
     assert sorted(p.name for p in written) == ["sweep-nsb.lambda_l.png", "sweep-nsb.lambda_l.svg",
+                                               "sweep-rendezvous.position.png", "sweep-rendezvous.position.svg",
                                                "sweep-vehicle.png", "sweep-vehicle.svg"]
     for path in written:
         if path.suffix == ".png":
@@ -99,4 +114,4 @@ def test_plot_sweep_writes_png_and_svg_per_parameter(tmp_path: Path) -> None:
 
 def test_a_table_without_swept_parameters_is_refused() -> None:
     with pytest.raises(ValueError, match="param"):
-        sweep_figures(_table().drop_columns(["param.nsb.lambda_l", "param.vehicle"]))
+        sweep_figures(_table().drop_columns(["param.nsb.lambda_l", "param.vehicle", "param.rendezvous.position"]))
