@@ -16,8 +16,8 @@ from flocklab.cli import CliError
 from flocklab.progress import Progress
 from flocklab.run_files import open_run, run_cameras
 from recordings.errors import RecordingError, RunExistsError
-from recordings.reader import RunLog
 from recordings.parquet_export import export_parquet
+from recordings.reader import RunLog
 from recordings.rerun_export import export_rrd, expected_ticks
 
 

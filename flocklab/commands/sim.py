@@ -7,16 +7,20 @@ import json
 import math
 import re
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from control.errors import ConfigError, ControlError
-from control.simulator import RunSummary
+from control.simulator import RunSummary, Tick
 from flocklab import scenario as scen
 from flocklab.cli import CliError, seed, write_stdout
 from flocklab.progress import Progress
 from flocklab.viewer_options import add_viewer_options, viewer_target
 from recordings.errors import RecordingError, RunExistsError
+
+if TYPE_CHECKING:
+    from flocklab.run_trace import RunTrace
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -241,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _plot(trace: Any, out_dir: Path, *, force: bool) -> None:
+def _plot(trace: RunTrace, out_dir: Path, *, force: bool) -> None:
     from flocklab.figures_run import plot_run
 
     try:
@@ -251,7 +255,7 @@ def _plot(trace: Any, out_dir: Path, *, force: bool) -> None:
 
 
 def _simulate(sc: scen.Scenario, record: Path | None, overwrite: bool, every: int | None,
-              on_tick: Any = None) -> RunSummary:
+              on_tick: Callable[[Tick], None] | None = None) -> RunSummary:
     try:
         with Progress(sc.steps, "steps") as bar:
             if record is None:
