@@ -15,6 +15,7 @@ from control.errors import ConfigError, ControlError
 from control.simulator import RunSummary, Tick
 from flocklab import scenario as scen
 from flocklab.cli import CliError, seed, write_stdout
+from flocklab.commands import add_command
 from flocklab.progress import Progress
 from flocklab.viewer_options import add_viewer_options, viewer_target
 from recordings.errors import RecordingError, RunExistsError
@@ -25,9 +26,8 @@ if TYPE_CHECKING:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``sim`` sub-command."""
-    parser = subparsers.add_parser(
-        "sim",
-        help="run a flocking scenario in the kinematic simulator",
+    parser = add_command(
+        subparsers, "sim",
         description="Simulate a flocking scenario (a built-in name or a TOML file) and print the "
         "final deviation energy, lattice tolerance, connectivity, minimum distance and "
         f"convergence time. Built-in scenarios: {', '.join(scen.builtin_names())}.",
