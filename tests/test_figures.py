@@ -252,7 +252,8 @@ def test_a_robot_missing_from_the_scene_leaves_a_gap_in_its_path() -> None:
     np.testing.assert_array_equal(start.get_offsets()[2], paths[3, 2, :2])
 
 
-def test_flocklab_help_does_not_import_matplotlib() -> None:
-    code = "import sys; from flocklab.cli import build_parser; build_parser(); print('matplotlib' in sys.modules)"
+def test_the_sim_and_export_commands_import_matplotlib_only_to_draw() -> None:
+    code = ("import sys; from flocklab.cli import build_parser; build_parser('sim'); build_parser('export'); "
+            "print('matplotlib' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -29,7 +29,7 @@ __all__ = ["COMMANDS", "add_command"]
 COMMANDS: dict[str, str] = {
     "calibrate": "calibrate cameras (intrinsics, pose on the floor, stereo), marker colours; check them",
     "demo": "the whole lab without hardware: cameras, tracker, controllers, driver, emulated robots",
-    "export": "export a recorded run to Parquet tables or a rerun .rrd file",
+    "export": "export a recorded run to Parquet tables, a rerun .rrd file or figures",
     "render": "write a synthetic dataset of camera frames with ground truth",
     "replay": "replay a recorded run into rerun, re-track its frames or re-control its poses",
     "robots": "check, drive and stop Khepera II robots over their serial links, or emulate some",
