@@ -230,15 +230,18 @@ def simulate_scenario(
     *,
     progress: Callable[[int, int], None] | None = None,
     on_tick: Callable[[Tick], None] | None = None,
+    task_velocities: bool | None = None,
 ) -> RunSummary:
     """Run a scenario from its seed: the random start and the noise both come from ``seed``.
 
-    ``on_tick`` receives every :class:`control.simulator.Tick` (a recorder); without it the ticks'
-    task velocities are not computed.
+    ``on_tick`` receives every :class:`control.simulator.Tick` (a recorder). ``task_velocities``:
+    whether the ticks carry each task's velocity; by default only when ``on_tick`` is given (a
+    recorder logs them; the figures' collector needs none).
     """
     rng = np.random.default_rng(scenario.seed)
     positions, headings = scenario.start(rng)
-    return simulate(scenario.make_controller(task_velocities=on_tick is not None), scenario.make_vehicle(), positions, headings,
+    with_tasks = on_tick is not None if task_velocities is None else task_velocities
+    return simulate(scenario.make_controller(task_velocities=with_tasks), scenario.make_vehicle(), positions, headings,
                     scenario.make_mission(), scenario.steps, rng=rng,
                     collision_distance=scenario.robot.diameter_m,
                     threshold=scenario.convergence_threshold, progress=progress, on_tick=on_tick)

@@ -71,6 +71,7 @@ def _simulate(sc: scen.Scenario, **collector_options) -> tuple[RunTrace, _Truth]
     truth = _Truth()
 
     def on_tick(tick) -> None:
+        assert tick.task_velocities is None or tick.task_velocities.size == 0  # the figures need none
         collector(tick)
         truth.t.append(tick.t)
         truth.positions.append(tick.positions.copy())
@@ -78,7 +79,7 @@ def _simulate(sc: scen.Scenario, **collector_options) -> tuple[RunTrace, _Truth]
         truth.delta.append(tick.metrics.delta)
         truth.components.append(tick.metrics.components)
 
-    summary = scen.simulate_scenario(sc, on_tick=on_tick)
+    summary = scen.simulate_scenario(sc, on_tick=on_tick, task_velocities=False)
     return collector.trace(summary), truth
 
 

@@ -259,7 +259,7 @@ def _simulate(sc: scen.Scenario, record: Path | None, overwrite: bool, every: in
     try:
         with Progress(sc.steps, "steps") as bar:
             if record is None:
-                return scen.simulate_scenario(sc, progress=bar.update_to, on_tick=on_tick)
+                return scen.simulate_scenario(sc, progress=bar.update_to, on_tick=on_tick, task_velocities=False)
             from flocklab.recording import record_simulation
 
             return record_simulation(sc, record, overwrite=overwrite, frames_every=every, progress=bar.update_to,
