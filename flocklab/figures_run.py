@@ -123,6 +123,7 @@ def trajectories_figure(trace: RunTrace) -> Figure:
                 linestyle="none", zorder=6, gid="rendezvous", label="rendez-vous point (end)")
 
     ax.set_aspect("equal", adjustable="box")
+    ax.margins(0.06)  # markers at the edge (the rendez-vous star, an end dot) stay whole
     ax.autoscale_view()
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
