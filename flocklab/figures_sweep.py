@@ -8,26 +8,23 @@ summary keys of ``flocklab sim --json`` (``components``, ``collisions``,
 ``version``, and ``error`` (null when the run succeeded; a failed run has null summaries).
 
 A run is a success when it ran, ended connected, never collided and ended near a lattice
-(:func:`run_succeeded`). Against each parameter, over all the rows (all seeds and all values of the
+(:func:`flocklab.sweep_results.success`, the one rule the terminal summary uses too). Against each parameter, over all the rows (all seeds and all values of the
 other parameters): the share of successful runs and, apart, the share of runs that failed with an
 error; the median convergence time of the runs that ran, with a bar from the 10th to the 90th
 percentile and every run as a dot, a run that never converged counting as an infinite time (drawn
 on a "never" line above the others), as the terminal summary of ``flocklab sweep`` counts it.
 String, boolean and vector parameters, and those with a null value, get categorical axes.
 
->>> from flocklab.figures_sweep import run_succeeded
->>> run_succeeded({"error": None, "components": 1, "collisions": 0, "deviation_energy_normalized": 0.004})
-True
->>> run_succeeded({"error": "ControlError: ...", "components": None, "collisions": None,
-...                "deviation_energy_normalized": None})
-False
+>>> from flocklab.figures_sweep import figure_names
+>>> figure_names(["nsb.lambda_lattice", "agents"])
+['sweep-nsb.lambda_lattice', 'sweep-agents']
 """
 
 from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,27 +32,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from flocklab.figure_files import new_figure, save_figures
+from flocklab.sweep_results import PARAM as PARAM_PREFIX, SUCCESS_MAX_ENERGY, success
 
 if TYPE_CHECKING:
     import pyarrow as pa
     from matplotlib.figure import Figure
 
-PARAM_PREFIX = "param."
-"""Prefix of the swept parameters' columns."""
-
-SUCCESS_MAX_ENERGY = 0.01
-"""Largest final E / d^2 of a successful run."""
-
-
-def run_succeeded(row: Mapping[str, Any]) -> bool:
-    """Whether one run (a row of the sweep table) succeeded: it raised no error, its r-graph ended
-    with one component, no tick had a collision, and the final E / d^2 is at most
-    :data:`SUCCESS_MAX_ENERGY`."""
-    if row.get("error") is not None:
-        return False
-    energy = row.get("deviation_energy_normalized")
-    return (row.get("components") == 1 and row.get("collisions") == 0 and energy is not None
-            and energy <= SUCCESS_MAX_ENERGY)
 
 
 @dataclass(frozen=True)
@@ -137,7 +119,7 @@ def sweep_stats(table: pa.Table) -> list[ParameterStats]:
     if missing:
         raise ValueError(f"the sweep table lacks the column(s) {', '.join(missing)}")
     rows = table.select([*(PARAM_PREFIX + n for n in names), *needed]).to_pylist()
-    ok = [run_succeeded(r) for r in rows]
+    ok = success(table).tolist()
     out = []
     for name in names:
         column = [_hashable(r[PARAM_PREFIX + name]) for r in rows]
@@ -146,10 +128,10 @@ def sweep_stats(table: pa.Table) -> list[ParameterStats]:
         index = {v: k for k, v in enumerate(values)}
         runs, wins, errors = (np.zeros(len(values), dtype=np.int64) for _ in range(3))
         times: list[list[float]] = [[] for _ in values]
-        for v, r, success in zip(column, rows, ok, strict=True):
+        for v, r, won in zip(column, rows, ok, strict=True):
             k = index[v]
             runs[k] += 1
-            wins[k] += success
+            wins[k] += won
             errors[k] += r["error"] is not None
             if r["error"] is None:
                 times[k].append(math.inf if r["convergence_time"] is None else float(r["convergence_time"]))

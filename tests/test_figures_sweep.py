@@ -12,7 +12,8 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from flocklab.figures_sweep import plot_sweep, run_succeeded, sweep_figures, sweep_stats
+from flocklab.figures_sweep import plot_sweep, sweep_figures, sweep_stats
+from flocklab.sweep_results import success
 
 
 def _row(run: str, seed: int, lam: float, vehicle: str, *, components=1, collisions=0, energy=0.002,
@@ -47,7 +48,7 @@ def _table() -> pa.Table:
 
 
 def test_the_success_rule() -> None:
-    ok = [run_succeeded(r) for r in _table().to_pylist()]
+    ok = success(_table()).tolist()
     assert ok == [True, False, True, False, False, False, True]
 
 

@@ -181,3 +181,29 @@ def test_the_command_line_on_an_existing_scheduler(tmp_path: Path, two_workers,
     out = capsys.readouterr().out
     assert out.startswith(f"sweep sweep: 4 of 4 runs in {tmp_path / 'out'} (0 run now, 0 of them failed)\n")
     assert "vehicle.dither  False" in out
+
+
+def test_the_command_line_plots_the_sweep_it_summed_up(tmp_path: Path, two_workers,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    import cv2
+
+    from flocklab.figures_sweep import sweep_stats
+    from flocklab.sweep_results import success
+
+    path, _ = _sweep(tmp_path, QUICK.replace("[set]", "seeds = 2\n[set]\nsteps = 20")
+                     + "[grid]\nnsb.lambda_lattice = [0.5, 1.0]\n")
+    out, plots = tmp_path / "out", tmp_path / "plots"
+    argv = ["sweep", str(path), "--scheduler", two_workers.scheduler.address, "--out", str(out), "--plot", str(plots)]
+    assert main(argv) == 0
+    capsys.readouterr()
+    png = plots / "sweep-nsb.lambda_lattice.png"
+    assert cv2.imread(str(png)) is not None and (plots / "sweep-nsb.lambda_lattice.svg").is_file()
+    table = read_results(out)
+    (stats,) = sweep_stats(table)
+    ok = success(table)
+    lam = table.column("param.nsb.lambda_lattice").to_pylist()
+    assert stats.values == (0.5, 1.0)
+    assert stats.successes.tolist() == [sum(o for o, v in zip(ok, lam) if v == x) for x in (0.5, 1.0)]
+    assert main(argv) != 0  # the figures exist now: refused before the (empty) work
+    assert "--replace-plots" in capsys.readouterr().err
+    assert main([*argv, "--replace-plots"]) == 0

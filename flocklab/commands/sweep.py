@@ -47,6 +47,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--dry-run", action="store_true",
                         help="validate the sweep file, say how many runs it holds and how many --out lacks, run nothing")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.add_argument("--plot", type=Path, metavar="DIR",
+                        help="also draw success rate and convergence time against each swept parameter "
+                        "(sweep-FIELD.png and .svg in DIR; see docs/figures.md)")
+    parser.add_argument("--replace-plots", action="store_true", help="replace figure files already in --plot DIR")
     parser.set_defaults(handler=run)
 
 
@@ -85,6 +89,14 @@ def _run(args: argparse.Namespace, sweep: Any, out: Path) -> int:
 
     if not args.overwrite:
         check_folder(sweep, out)
+    if args.plot is not None:
+        if not sweep.fields:
+            raise CliError(f"--plot: sweep {sweep.name} varies only the seed; there is no parameter to plot against")
+        from flocklab.figure_files import check_plot_dir
+        from flocklab.figures_sweep import figure_names
+
+        check_plot_dir(args.plot, figure_names(sweep.fields), option="--plot", force=args.replace_plots,
+                       force_flag="--replace-plots")
     if args.dry_run:
         fresh = not out.is_dir() or args.overwrite
         todo = len(sweep.runs) if fresh else len(pending(sweep, out, retry_failed=args.retry_failed))
@@ -130,6 +142,14 @@ def _run(args: argparse.Namespace, sweep: Any, out: Path) -> int:
     else:
         write_stdout(f"sweep {sweep.name}: {table.num_rows} of {len(sweep.runs)} runs in {out} "
                      f"({state.done} run now, {state.failed} of them failed)\n" + table_text(entries) + "\n")
+    if args.plot is not None:
+        from flocklab.figures_sweep import plot_sweep
+
+        try:
+            files = plot_sweep(table, args.plot, force=args.replace_plots)
+        except (OSError, ValueError) as exc:
+            raise CliError(f"--plot {args.plot}: cannot write the figures ({exc})", 1) from None
+        print(f"flocklab sweep: {len(files)} figure files in {args.plot}", file=sys.stderr)
     return 0
 
 
