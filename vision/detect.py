@@ -51,6 +51,7 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from calibration.colours import ColourClass
+from calibration.white_balance import gains_lut
 from vision.errors import VisionError
 
 
@@ -80,6 +81,7 @@ class DetectConfig:
 
     sat_min: float | None = None
     val_min: float | None = None
+    chroma_min: float = 0.15
     floor_chroma: float = 0.08
     split_hue_deg: float = 16.0
     downscale: int = 2
@@ -88,9 +90,9 @@ class DetectConfig:
     max_area_px: float = 4000.0
 
     def __post_init__(self) -> None:
-        for name in ("sat_min", "val_min", "floor_chroma"):
+        for name in ("sat_min", "val_min", "chroma_min", "floor_chroma"):
             value = getattr(self, name)
-            if value is None and name != "floor_chroma":
+            if value is None and name in ("sat_min", "val_min"):
                 continue
             if not 0 <= value < 1:
                 raise VisionError(f"detect config: {name} must lie in [0, 1), got {value!r}")
@@ -178,6 +180,11 @@ def _any_colour_low(config: DetectConfig, table: ColourTable) -> tuple[int, int,
     return (0, int(np.ceil(sat * 255)), int(np.ceil(val * 255)))
 
 
+def _balanced(image: np.ndarray, gains: np.ndarray | None) -> np.ndarray:
+    """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None)."""
+    return image if gains is None else cv2.LUT(image, gains_lut(gains))
+
+
 def colour_mask(hsv: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
     """``(H, W) uint8`` mask (255 = marker coloured) of an 8-bit HSV image (see step 0 above).
 
@@ -189,6 +196,8 @@ def colour_mask(hsv: np.ndarray, table: ColourTable, config: DetectConfig) -> np
         The colour classes and the detection settings (lowest saturation and value).
     """
     mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
+    chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
+    mask = cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE))
     unmasked = cv2.bitwise_not(mask)
     hue = cv2.extractChannel(hsv, 0)
     spread = None
@@ -222,11 +231,15 @@ class ColourTable:
         self.sat_max = np.array([c.sat_max for c in cls], dtype=np.float64)
         self.val_max = np.array([c.val_max for c in cls], dtype=np.float64)
 
-    def classify(self, hue_deg: np.ndarray, sat: np.ndarray, val: np.ndarray) -> np.ndarray:
+    def classify(
+        self, hue_deg: np.ndarray, sat: np.ndarray, val: np.ndarray, *, blend: float = 1.0
+    ) -> np.ndarray:
         """``(N,) int64`` class index of each (hue degrees, saturation 0..1, value 0..1); -1 for none.
 
         The nearest hue centre among the classes whose tolerance, saturation and value ranges
-        accept the blob.
+        accept the blob; ``blend`` (0..1) scales the lower saturation and value bounds down, for
+        blobs measured as a blend of a disc and the neutral top around it (the same hue, less
+        saturated).
         """
         hue_deg = np.asarray(hue_deg, dtype=np.float64).reshape(-1)
         if hue_deg.size == 0:
@@ -234,9 +247,9 @@ class ColourTable:
         d = np.abs((hue_deg[:, None] - self.hue[None, :] + 180.0) % 360.0 - 180.0)
         ok = (
             (d <= self.tol[None, :])
-            & (sat[:, None] >= self.sat_min[None, :])
+            & (sat[:, None] >= blend * self.sat_min[None, :])
             & (sat[:, None] <= self.sat_max[None, :])
-            & (val[:, None] >= self.val_min[None, :])
+            & (val[:, None] >= blend * self.val_min[None, :])
             & (val[:, None] <= self.val_max[None, :])
         )
         d = np.where(ok, d, np.inf)
@@ -244,7 +257,9 @@ class ColourTable:
         return np.where(ok.any(axis=1), best, -1).astype(np.int64)
 
 
-def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
+def find_candidates(
+    image: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
+) -> np.ndarray:
     """Positions of the "any marker colour" blobs of a frame (the find pass).
 
     Parameters
@@ -264,7 +279,7 @@ def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig)
     s = config.downscale
     h, w = image.shape[:2]
     small = image if s == 1 else cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
-    hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
     mask = colour_mask(hsv, table, config)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     if not contours:
@@ -289,7 +304,9 @@ def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig)
     return centre * s + (s - 1) / 2.0
 
 
-def search_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig, downscale: int) -> np.ndarray:
+def search_candidates(
+    image: np.ndarray, table: ColourTable, config: DetectConfig, downscale: int, gains: np.ndarray | None = None
+) -> np.ndarray:
     """Centres (full-resolution pixels) of the marker-coloured blobs of a coarsely downscaled frame.
 
     A cheap look over the whole frame for blobs that nothing tracked explains (a robot lost or
@@ -305,8 +322,10 @@ def search_candidates(image: np.ndarray, table: ColourTable, config: DetectConfi
     s = int(downscale)
     h, w = image.shape[:2]
     small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
-    hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
     mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
+    chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
+    mask = cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE))
     n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, None, None, None, 8, cv2.CV_32S)
     if n <= 1:
         return np.empty((0, 2))
@@ -316,7 +335,9 @@ def search_candidates(image: np.ndarray, table: ColourTable, config: DetectConfi
     return centroids[1:][inside] * s + (s - 1) / 2.0
 
 
-def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig) -> Blobs:
+def refine(
+    image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
+) -> Blobs:
     """Sub-pixel blobs at target positions (the refine and classify passes).
 
     Parameters
@@ -348,7 +369,7 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     # The patches side by side in one wide mosaic (OpenCV's cost is per row: keep rows long).
     windows = sliding_window_view(image, (p, p), axis=(0, 1))
     mosaic = np.ascontiguousarray(windows[oy, ox].transpose(2, 0, 3, 1)).reshape(p, k * p, 3)
-    hsv = cv2.cvtColor(mosaic, cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(_balanced(mosaic, gains), cv2.COLOR_BGR2HSV)
     mask = colour_mask(hsv, table, config)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
     n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_32S)
@@ -442,7 +463,7 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     l2 = np.maximum((tr - disc) / 2, 0.0)
     roundness = np.sqrt(l2 / np.maximum(l1, 1e-12))
     fill = area / np.maximum(4 * np.pi * np.sqrt(l1 * l2), 1e-12)
-    colour = table.classify(hue, sat, val)
+    colour = table.classify(hue, sat, val, blend=_MASK_SAT_FACTOR)
     return Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
 
 
@@ -453,6 +474,7 @@ def detect(
     config: DetectConfig | None = None,
     *,
     targets: np.ndarray | None = None,
+    gains: np.ndarray | None = None,
 ) -> Blobs:
     """Every marker-coloured blob of a frame, with sub-pixel centroids and colour classes.
 
@@ -476,5 +498,5 @@ def detect(
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise VisionError(f"detect: expected an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
-    cand = find_candidates(image, table, cfg) if targets is None else np.asarray(targets, np.float64)
-    return refine(image, cand, table, cfg)
+    cand = find_candidates(image, table, cfg, gains) if targets is None else np.asarray(targets, np.float64)
+    return refine(image, cand, table, cfg, gains)

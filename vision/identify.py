@@ -162,11 +162,13 @@ class Identifier:
         head_area = np.pi * np.square(m.heading_diameter_m / 2 / fp)
         lo, hi = cfg.area_range
         # A blob is a body or a heading candidate, whichever disc its area is nearer (log ratio),
-        # so no blob can be both halves of one marker.
+        # so no blob can be both halves of one marker; that also bounds a heading disc's area
+        # from above (a small disc blurred into its top measures larger than it is) and a body
+        # disc's from below.
         area = np.maximum(blobs.area, 1e-9)
         nearer_body = np.abs(np.log(area / body_area)) <= np.abs(np.log(area / head_area))
         is_body = ok & nearer_body & (area >= lo * body_area) & (area <= hi * body_area)
-        is_head = ok & ~nearer_body & (area >= lo * head_area) & (area <= hi * head_area)
+        is_head = ok & ~nearer_body & (area >= lo * head_area)
         b = np.flatnonzero(is_body)
         h = np.flatnonzero(is_head)
         if b.size == 0 or h.size == 0:

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from calibration.camera import CameraModel
+from calibration.white_balance import neutral_gains
 from vision.detect import Blobs, ColourTable, DetectConfig, detect, search_candidates
 from vision.errors import VisionError
 from vision.frames import Frame
@@ -42,6 +43,10 @@ from vision.tracks import Measurements, TrackingConfig, TrackTable
 
 if TYPE_CHECKING:
     from vision.sources import FrameSource
+
+
+#: Stride (pixels) of the frame's subsample the white balance is estimated from.
+_WB_STRIDE = 16
 
 
 @dataclass(frozen=True)
@@ -193,6 +198,7 @@ class Tracker:
         self._stale = [0] * n
         self._last_ts: list[float | None] = [None] * n
         self._clutter: list[np.ndarray] = [np.empty((0, 2))] * n
+        self._gains: list[np.ndarray | None] = [None] * n
         self._tick = 0
         self.last: tuple[CameraTick, ...] = ()
 
@@ -298,18 +304,25 @@ class Tracker:
         Returns the blobs, the markers and whether the whole frame was searched.
         """
         plane = self.planes[c]
-        search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale)
+        gains = self._gains[c]
+        search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale, gains)
         if not full:
             targets, expected = self._predicted_pixels(c, frame.timestamp)
-            blobs = detect(frame.image, self.table, self.window_config, targets=targets)
+            blobs = detect(frame.image, self.table, self.window_config, targets=targets, gains=gains)
             found = self.identifier.identify(blobs, plane)
             known = np.concatenate([targets, blobs.uv, self._clutter[c]])
             if np.isin(expected, found.ids).all() and not _far_from(search, known, self._explained_px).any():
                 return blobs, found, False
-        blobs = detect(frame.image, self.table, self.find_config)
+        gains = self._gains[c] = self._white_balance(frame.image)
+        blobs = detect(frame.image, self.table, self.find_config, gains=gains)
         found = self.identifier.identify(blobs, plane)
         self._clutter[c] = search[_far_from(search, np.concatenate([found.body_uv, found.head_uv]), self._explained_px)]
         return blobs, found, True
+
+    def _white_balance(self, image: np.ndarray) -> np.ndarray:
+        """White-balance gains of a frame, from its most neutral pixels (every 16th pixel)."""
+        s = _WB_STRIDE
+        return neutral_gains(np.ascontiguousarray(image[s // 2 :: s, s // 2 :: s]))
 
     def _measure(self, frame: Frame, found: Markers) -> Measurements:
         xy, theta, err = poses_from_plane(
