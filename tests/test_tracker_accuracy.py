@@ -406,7 +406,6 @@ def test_wide_rig_normal_degradation(n: int, top: str, ticks: int) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 13: under the hard degradation at 0.45 px/mm too many robot-ticks are missed")
 @pytest.mark.parametrize("top", ["light", "dark"])
 @pytest.mark.parametrize("n", [7, 30])
 def test_wide_rig_hard_degradation(n: int, top: str) -> None:

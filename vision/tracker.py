@@ -69,6 +69,9 @@ class TrackerConfig:
         Extra room (pixels) around a predicted disc in the windowed detection.
     search_downscale:
         Downscaling factor of the per-tick search for unexplained blobs (integer >= 1).
+    white_balance_every:
+        Re-estimate each camera's white balance (:func:`calibration.white_balance.neutral_gains`)
+        every this many ticks (and at its first frame); the colours are judged after it.
     detect, identify, tracking:
         Settings of the stages.
     """
@@ -79,6 +82,7 @@ class TrackerConfig:
     full_frame_every: int = 10
     window_margin_px: float = 12.0
     search_downscale: int = 4
+    white_balance_every: int = 10
     detect: DetectConfig = field(default_factory=DetectConfig)
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
@@ -91,6 +95,10 @@ class TrackerConfig:
         if not isinstance(self.search_downscale, int) or self.search_downscale < 1:
             raise VisionError(
                 f"tracker config: search_downscale must be an integer >= 1, got {self.search_downscale!r}"
+            )
+        if not isinstance(self.white_balance_every, int) or self.white_balance_every < 1:
+            raise VisionError(
+                f"tracker config: white_balance_every must be an integer >= 1, got {self.white_balance_every!r}"
             )
         if not isinstance(self.full_frame_every, int) or self.full_frame_every < 1:
             raise VisionError(
@@ -305,6 +313,8 @@ class Tracker:
         """
         plane = self.planes[c]
         gains = self._gains[c]
+        if gains is None or self._tick % self.config.white_balance_every == 0:
+            gains = self._gains[c] = self._white_balance(frame.image)
         search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale, gains)
         if not full:
             targets, expected = self._predicted_pixels(c, frame.timestamp)
@@ -313,7 +323,6 @@ class Tracker:
             known = np.concatenate([targets, blobs.uv, self._clutter[c]])
             if np.isin(expected, found.ids).all() and not _far_from(search, known, self._explained_px).any():
                 return blobs, found, False
-        gains = self._gains[c] = self._white_balance(frame.image)
         blobs = detect(frame.image, self.table, self.find_config, gains=gains)
         found = self.identifier.identify(blobs, plane)
         self._clutter[c] = search[_far_from(search, np.concatenate([found.body_uv, found.head_uv]), self._explained_px)]
