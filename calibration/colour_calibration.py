@@ -9,6 +9,15 @@ checked: the **hue margin** (the hue distance between the two centres minus both
 degrees; negative when the ranges overlap) and the **confusion** (the fraction of one colour's
 pixels the other class accepts). A pair whose margin is below a threshold, or whose confusion is
 above one, gets a warning: those two colours are too close for this lighting.
+
+The frame is white-balanced first (:func:`calibration.white_balance.frame_gains`), as the
+tracker does with every frame, so the classes describe the colours the detector will see.
+
+The robot's top around each region is checked too (``docs/tracking.md``, "What a robot's top
+must be"): the top is the tracker's neutral reference and must not itself be marker coloured. A
+region whose surrounding ring (from its edge out to half its radius further, at least 3 px) is
+mostly saturated gets a warning naming the image, the colour and the region: cover that top with a
+neutral card.
 """
 
 from __future__ import annotations
@@ -21,9 +30,19 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from calibration.colour_regions import BoxRegion, CircleRegion, Region
+from calibration.colour_regions import BoxRegion, CircleRegion, Region, format_region
 from calibration.colours import ColourClass, hsv_float, hue_difference
 from calibration.errors import CalibrationError
+from calibration.white_balance import apply_gains, frame_gains
+
+#: A top pixel counts as marker coloured at this chroma (max - min of BGR over 255) and HSV
+#: saturation; a top with more than ``_TOP_COLOURED_FRACTION`` of such pixels around a disc
+#: breaks the convention.
+_TOP_CHROMA = 0.15
+_TOP_SAT = 0.3
+_TOP_COLOURED_FRACTION = 0.25
+#: Pixels of the disc's own hue around a region are its rim unless they fill this much of the ring.
+_TOP_OWN_FRACTION = 0.6
 
 
 @dataclass(frozen=True)
@@ -107,6 +126,58 @@ def _colour_pixels(
     return hue[keep], sat[keep], val[keep]
 
 
+def _ring(region: Region, shape: tuple[int, int]) -> np.ndarray:
+    """``(H, W)`` bool: the ring around a region, from its edge out to half its size further (>= 3 px)."""
+    if isinstance(region, CircleRegion):
+        grow = max(0.5 * region.radius, 3.0)
+        return CircleRegion(region.cx, region.cy, region.radius + grow).mask(shape) & ~CircleRegion(
+            region.cx, region.cy, region.radius + 1.0
+        ).mask(shape)
+    grow_px = max(int(np.ceil(0.25 * min(region.w, region.h))), 3)
+    outer = BoxRegion(region.x - grow_px, region.y - grow_px, region.w + 2 * grow_px, region.h + 2 * grow_px)
+    inner = BoxRegion(region.x - 1, region.y - 1, region.w + 2, region.h + 2)
+    return outer.mask(shape) & ~inner.mask(shape)
+
+
+def top_warnings(
+    planes: tuple[np.ndarray, np.ndarray, np.ndarray],
+    regions: Mapping[str, Sequence[Region]],
+    classes: Mapping[str, ColourClass],
+    image_name: str,
+) -> list[str]:
+    """Warnings for the regions whose surrounding robot top is marker coloured (saturated).
+
+    ``planes`` are the white-balanced frame's hue (degrees), saturation and value (0-1). A ring
+    pixel counts as coloured when its chroma (saturation times value) reaches 0.15 and its
+    saturation 0.3. Pixels of the region's own hue (within its class's tolerance: the disc's rim
+    reaching past a tight region) are the disc unless they fill most of the ring. A region whose
+    ring holds more than a quarter of other coloured pixels breaks the convention that the discs
+    lie on a neutral top.
+    """
+    hue_img, sat_img, val_img = planes
+    out = []
+    for name, regs in regions.items():
+        for region in regs:
+            ring = _ring(region, hue_img.shape)
+            if not ring.any():
+                continue
+            hue, sat, val = hue_img[ring], sat_img[ring], val_img[ring]
+            coloured = (sat * val >= _TOP_CHROMA) & (sat >= _TOP_SAT)
+            own = name in classes and np.abs(hue_difference(hue, classes[name].hue_deg)) <= classes[name].hue_tol_deg
+            if float(np.mean(coloured & own)) <= _TOP_OWN_FRACTION:
+                coloured &= ~own
+            share = float(np.mean(coloured))
+            if share > _TOP_COLOURED_FRACTION:
+                top_hue = _circular_median(hue[coloured])
+                out.append(
+                    f"{image_name}: the robot top around the {name} disc ({format_region(region)}) is not "
+                    f"neutral: {share:.0%} of it is saturated (hue {top_hue:.0f} deg, saturation "
+                    f"{float(np.median(sat[coloured])):.2f}), like a marker colour; the discs must lie on an "
+                    "unsaturated top (white, grey or black): cover that top with a neutral card"
+                )
+    return out
+
+
 def calibrate_colours(
     image_bgr: np.ndarray,
     regions: Mapping[str, Sequence[Region]],
@@ -119,6 +190,7 @@ def calibrate_colours(
     min_margin_deg: float = 10.0,
     max_confusion: float = 0.01,
     min_pixels: int = 20,
+    image_name: str = "image",
 ) -> ColourCalibration:
     """Derive each marker colour's thresholds from declared regions of a frame.
 
@@ -152,6 +224,8 @@ def calibrate_colours(
         about.
     min_pixels:
         Fewest pixels a colour needs after dropping edge pixels.
+    image_name:
+        The image's name (its file) in the warnings about robot tops.
 
     Raises
     ------
@@ -172,6 +246,7 @@ def calibrate_colours(
             raise CalibrationError(f"{option}: must be in [0, 1], got {value!r}")
     if not 0.0 <= hue_margin_deg < 90.0:
         raise CalibrationError(f"hue_margin_deg: must be in [0, 90) degrees, got {hue_margin_deg!r}")
+    image = apply_gains(image, frame_gains(image))
     hsv = cv2.cvtColor(image.astype(np.float32) / np.float32(255.0), cv2.COLOR_BGR2HSV)
     planes = hsv_float(hsv)
     classes: dict[str, ColourClass] = {}
@@ -212,6 +287,7 @@ def calibrate_colours(
                 f"(want at least {min_margin_deg:g}), {confusion[(a, b)]:.1%} of {a} pixels pass as {b}, "
                 f"{confusion[(b, a)]:.1%} of {b} pixels pass as {a}"
             )
+    warnings += top_warnings(planes, regions, classes, image_name)
     return ColourCalibration(
         classes=classes,
         margins=margins,

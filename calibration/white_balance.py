@@ -87,6 +87,20 @@ def neutral_gains(
     return gains
 
 
+def frame_gains(image: np.ndarray, *, pixels: int = 3600) -> np.ndarray:
+    """:func:`neutral_gains` of a whole frame from a regular subsample of about ``pixels`` pixels.
+
+    What the tracker (:mod:`vision.tracker`) and the colour calibration
+    (:mod:`calibration.colour_calibration`) both use, so that colours are calibrated in the
+    space they are detected in.
+    """
+    img = np.asarray(image)
+    if img.ndim != 3:
+        raise CalibrationError(f"white balance: expected an (H, W, 3) uint8 BGR image, got {img.shape} {img.dtype}")
+    stride = max(int(np.sqrt(img.shape[0] * img.shape[1] / max(pixels, 1))), 1)
+    return neutral_gains(np.ascontiguousarray(img[stride // 2 :: stride, stride // 2 :: stride]))
+
+
 def gains_lut(gains: np.ndarray) -> np.ndarray:
     """``(1, 256, 3)`` uint8 lookup table that applies ``(b, g, r)`` gains with :func:`cv2.LUT`."""
     g = np.asarray(gains, dtype=np.float64).reshape(3)

@@ -256,3 +256,35 @@ def test_intrinsics_from_a_video_read_like_a_live_camera(scene: dict, tmp_path: 
     assert summary["fx"] == pytest.approx(K[0, 0], rel=0.01)  # MJPEG costs some accuracy
     assert main(["calibrate", "intrinsics", str(tmp_path / "none.avi"), *BOARD_ARGS, "-o", str(out)]) == 2
     assert "none.avi" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("top", ["card", "green board"])
+def test_colours_check_the_robot_top_under_the_discs(tmp_path: Path, capsys: pytest.CaptureFixture[str], top: str) -> None:
+    from vision.degrade import Degradations
+    from vision.markers import default_markers
+    from vision.render import ROBOT_TOP_BGR, Renderer
+    from vision.rig import synthetic_rig
+    from vision.scene import Scene
+
+    markers = default_markers(6)
+    board = (50, 140, 40)  # a Khepera's green circuit board: saturated, near the green marker hue
+    renderer = Renderer(markers, robot_top_bgr=ROBOT_TOP_BGR if top == "card" else board, rng=1)
+    cam = synthetic_rig()[0]
+    xy = np.array([[-0.6, -0.25], [-0.45, 0.0], [-0.6, 0.25], [-0.25, -0.25], [-0.1, 0.0], [-0.25, 0.25]])
+    world = Scene(0.0, markers.ids, xy, np.zeros(6))
+    frame = renderer.render(cam, world, Degradations.realistic(), 1)
+    image = tmp_path / "top.png"
+    cv2.imwrite(str(image), frame.image)
+    radius = 0.5 * markers.body_diameter_m / float(cam.pixel_footprint(np.array([[-0.4, 0.0, markers.height_m]]))[0])
+    regions = {markers.spec(int(i)).body: [CircleRegion(float(u), float(v), 0.8 * radius)]
+               for i, (u, v) in zip(frame.truth.ids, frame.truth.body_px, strict=True)}
+    save_regions(tmp_path / "regions.toml", regions)
+    summary = run_json(["calibrate", "colours", str(image), "--regions", str(tmp_path / "regions.toml"),
+                        "-o", str(tmp_path / "colours.toml"), "--json"], capsys)
+    tops = [w for w in summary["warnings"] if "robot top" in w]
+    if top == "card":
+        assert tops == []
+        return
+    assert len(tops) >= 5  # every robot's top but perhaps the green disc's own
+    assert all(str(image) in w and "neutral card" in w and "circle:" in w for w in tops)
+    assert any("red disc" in w for w in tops)

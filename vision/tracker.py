@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from calibration.camera import CameraModel
-from calibration.white_balance import neutral_gains
+from calibration.white_balance import frame_gains
 from vision.detect import Blobs, ColourTable, DetectConfig, detect, search_candidates
 from vision.errors import VisionError
 from vision.frames import Frame
@@ -43,10 +43,6 @@ from vision.tracks import Measurements, TrackingConfig, TrackTable
 
 if TYPE_CHECKING:
     from vision.sources import FrameSource
-
-
-#: Stride (pixels) of the frame's subsample the white balance is estimated from.
-_WB_STRIDE = 16
 
 
 @dataclass(frozen=True)
@@ -314,7 +310,7 @@ class Tracker:
         plane = self.planes[c]
         gains = self._gains[c]
         if gains is None or self._tick % self.config.white_balance_every == 0:
-            gains = self._gains[c] = self._white_balance(frame.image)
+            gains = self._gains[c] = frame_gains(frame.image)
         search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale, gains)
         if not full:
             targets, expected = self._predicted_pixels(c, frame.timestamp)
@@ -327,11 +323,6 @@ class Tracker:
         found = self.identifier.identify(blobs, plane)
         self._clutter[c] = search[_far_from(search, np.concatenate([found.body_uv, found.head_uv]), self._explained_px)]
         return blobs, found, True
-
-    def _white_balance(self, image: np.ndarray) -> np.ndarray:
-        """White-balance gains of a frame, from its most neutral pixels (every 16th pixel)."""
-        s = _WB_STRIDE
-        return neutral_gains(np.ascontiguousarray(image[s // 2 :: s, s // 2 :: s]))
 
     def _measure(self, frame: Frame, found: Markers) -> Measurements:
         xy, theta, err = poses_from_plane(

@@ -330,7 +330,7 @@ def run_colours(args: argparse.Namespace) -> int:
         raise CliError(f"{args.image}: not a readable image")
     regions = _regions(args.regions)
     try:
-        result = calibrate_colours(image, regions, min_margin_deg=args.min_margin)
+        result = calibrate_colours(image, regions, min_margin_deg=args.min_margin, image_name=str(args.image))
     except CalibrationError as exc:
         raise CliError(f"{args.regions}: {exc}") from None
     write_or_rescue(args.output, format_colours(result.classes, result.margins),
