@@ -11,7 +11,7 @@ described in ``docs/markers.md``, the frame datasets in ``docs/datasets.md``.
 >>> renderer = Renderer(markers, floor_texture="plain")
 >>> frames = [Frame(renderer.render(c, scene).image, scene.t, c.name, 0) for c in cameras]
 >>> poses = Tracker(cameras, markers).process(frames)
->>> poses.ids.tolist(), np.round(poses.xy, 3).tolist(), np.round(poses.theta, 2).tolist()
+>>> poses.ids.tolist(), np.round(poses.xy, 3).tolist(), (np.round(poses.theta, 2) + 0.0).tolist()
 ([1, 2], [[-0.3, 0.1], [0.25, -0.2]], [0.0, 1.5])
 """
 

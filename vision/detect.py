@@ -17,7 +17,7 @@ pass per colour.
    a tint or blurred into its neighbour stays whole.
 1. **Find** (skipped when the caller gives target positions, e.g. the tracker's predictions): the
    frame downscaled ``downscale`` times (area averaging; 1, full resolution, keeps a 1 px gap
-   between the discs), converted to HSV once, masked, one ``findContours``; bounding boxes of all
+   between the discs), converted to HSV once, masked, one ``findContours`` (outer boundaries, also those inside another blob's holes); bounding boxes of all
    contours at once (``reduceat``). Blobs touching the image border are dropped (a disc cut by the
    border has a biased centroid). :func:`search_candidates` is a cheaper, coarser look (any blob
    of marker colour on a frame downscaled several times) for blobs nothing explains.
@@ -281,7 +281,11 @@ def find_candidates(
     small = image if s == 1 else cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
     hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
     mask = colour_mask(hsv, table, config)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    # Two levels (outer boundaries and holes): a disc on a robot's top is a blob of its own inside
+    # a hole of a saturated floor's blob (a wooden table), which the outer boundaries alone miss.
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if contours:
+        contours = [c for c, parent in zip(contours, hierarchy[0, :, 3], strict=True) if parent < 0]
     if not contours:
         return np.empty((0, 2))
     lengths = np.fromiter((len(c) for c in contours), dtype=np.int64, count=len(contours))

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from calibration.camera import CameraModel
-from calibration.white_balance import frame_gains
+from calibration.white_balance import frame_gains, neutral_gains
 from vision.detect import Blobs, ColourTable, DetectConfig, detect, search_candidates
 from vision.errors import VisionError
 from vision.frames import Frame
@@ -43,6 +43,10 @@ from vision.tracks import Measurements, TrackingConfig, TrackTable
 
 if TYPE_CHECKING:
     from vision.sources import FrameSource
+
+
+#: Directions (degrees from the robot's heading) in which its top is sampled for the white balance.
+_TOP_ANGLES_DEG = (90.0, 135.0, 180.0, 225.0, 270.0)
 
 
 @dataclass(frozen=True)
@@ -66,8 +70,9 @@ class TrackerConfig:
     search_downscale:
         Downscaling factor of the per-tick search for unexplained blobs (integer >= 1).
     white_balance_every:
-        Re-estimate each camera's white balance (:func:`calibration.white_balance.neutral_gains`)
-        every this many ticks (and at its first frame); the colours are judged after it.
+        Re-estimate each camera's white balance every this many ticks, from the tops of the robots
+        it found (neutral by the marker convention; from the frame's most neutral pixels at the
+        first frame, or with fewer than four robots in view): the colours are judged after it.
     detect, identify, tracking:
         Settings of the stages.
     """
@@ -191,6 +196,9 @@ class Tracker:
             0.75 * markers.heading_offset_m / markers.body_diameter_m * body_px, 2.0 * cfg.search_downscale
         )
         self.window_config = replace(cfg.detect, patch_px=_patch(body_px, cfg.window_margin_px))
+        # The top is sampled half-way between the body disc's edge and the robot's rim, in units
+        # of the distance between the disc centres.
+        self._top_ring = (markers.body_diameter_m + markers.robot_diameter_m) / 4 / markers.heading_offset_m
         self.config = cfg
         self.table = ColourTable(markers.colours)
         self.identifier = Identifier(markers, cfg.identify)
@@ -307,10 +315,45 @@ class Tracker:
         when a robot this camera saw at the previous tick is not found where it was predicted.
         Returns the blobs, the markers and whether the whole frame was searched.
         """
-        plane = self.planes[c]
         gains = self._gains[c]
-        if gains is None or self._tick % self.config.white_balance_every == 0:
+        if gains is None:
             gains = self._gains[c] = frame_gains(frame.image)
+        blobs, found, full = self._detect(c, frame, full, gains)
+        if self._tick % self.config.white_balance_every == 0:
+            self._gains[c] = self._top_gains(frame.image, found)
+        return blobs, found, full
+
+    def _top_gains(self, image: np.ndarray, found: Markers) -> np.ndarray:
+        """White-balance gains that make the tops of the robots ``found`` grey.
+
+        The top around the body disc is neutral by the marker convention (``docs/tracking.md``):
+        it is sampled at five points half-way between the body disc's edge and the robot's rim,
+        away from the heading disc. With fewer than 16 usable samples (fewer than four robots
+        seen, or the tops clipped white), the gains come from the whole frame's most neutral
+        pixels instead.
+        """
+        if len(found) >= 4:
+            d = found.head_uv - found.body_uv
+            length = np.hypot(d[:, 0], d[:, 1])[:, None]
+            ahead = d / np.maximum(length, 1e-9)
+            left = np.column_stack([-ahead[:, 1], ahead[:, 0]])
+            radius = self._top_ring * length  # pixels, per robot
+            ang = np.deg2rad(_TOP_ANGLES_DEG)
+            pts = found.body_uv[:, None, :] + radius[:, :, None] * (
+                np.cos(ang)[None, :, None] * ahead[:, None, :] + np.sin(ang)[None, :, None] * left[:, None, :]
+            )
+            h, w = image.shape[:2]
+            u = np.clip(np.rint(pts[..., 0]).astype(np.int64), 0, w - 1).ravel()
+            v = np.clip(np.rint(pts[..., 1]).astype(np.int64), 0, h - 1).ravel()
+            samples = image[v, u]
+            top = samples.max(axis=1)
+            if np.count_nonzero((top >= 20) & (top <= 250)) >= 16:
+                return neutral_gains(samples.reshape(-1, 1, 3), fraction=0.5)
+        return frame_gains(image)
+
+    def _detect(self, c: int, frame: Frame, full: bool, gains: np.ndarray) -> tuple[Blobs, Markers, bool]:
+        """:meth:`_camera_tick`'s detection and identification with the white balance ``gains``."""
+        plane = self.planes[c]
         search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale, gains)
         if not full:
             targets, expected = self._predicted_pixels(c, frame.timestamp)
