@@ -17,8 +17,11 @@ pass per colour.
    a tint or blurred into its neighbour stays whole.
 1. **Find** (skipped when the caller gives target positions, e.g. the tracker's predictions): the
    frame downscaled ``downscale`` times (area averaging; 1, full resolution, keeps a 1 px gap
-   between the discs), converted to HSV once, masked, one ``findContours``; bounding boxes of all
-   contours at once (``reduceat``). Blobs touching the image border are dropped (a disc cut by the
+   between the discs), converted to HSV once, thresholded (saturated and bright enough); the
+   hue split of step 0 then runs only on the regions around that threshold's components
+   (merged until disjoint, gathered into one mosaic), which gives the mask of the whole frame
+   at a fraction of its cost; one ``findContours``; bounding boxes of all contours at once
+   (``reduceat``). Blobs touching the image border are dropped (a disc cut by the
    border has a biased centroid). :func:`search_candidates` is a cheaper, coarser look (any blob
    of marker colour on a frame downscaled several times) for blobs nothing explains.
 2. **Refine**: a ``patch_px`` square of the full-resolution frame around each candidate is
@@ -244,6 +247,72 @@ class ColourTable:
         return np.where(ok.any(axis=1), best, -1).astype(np.int64)
 
 
+def _contour_boxes(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding boxes of the outer contours of ``mask``: ``(lo, hi)``, ``(K, 2)`` inclusive (x, y) corners."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return np.empty((0, 2), np.int64), np.empty((0, 2), np.int64)
+    lengths = np.fromiter((len(c) for c in contours), dtype=np.int64, count=len(contours))
+    points = np.concatenate(contours).reshape(-1, 2)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    return np.minimum.reduceat(points, starts, axis=0), np.maximum.reduceat(points, starts, axis=0)
+
+
+def _disjoint_regions(lo: np.ndarray, hi: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``(R, 4)`` disjoint boxes ``(x0, y0, x1, y1)`` (end exclusive) covering the given boxes with a 1 px rim.
+
+    Boxes whose rims overlap are merged until none do, so every 8-connected component of the
+    mask the boxes came from lies whole inside one region, with its 3x3 neighbourhood.
+    """
+    h, w = shape
+    box = np.column_stack([np.maximum(lo - 1, 0), np.minimum(hi + 2, [w, h])])
+    while box.shape[0] > 1:
+        over = (
+            (box[:, None, 0] < box[None, :, 2]) & (box[None, :, 0] < box[:, None, 2])
+            & (box[:, None, 1] < box[None, :, 3]) & (box[None, :, 1] < box[:, None, 3])
+        )
+        if np.count_nonzero(over) == box.shape[0]:
+            break
+        # Each box takes the smallest index of the boxes it overlaps; groups merge as the loop repeats.
+        group = np.argmax(over, axis=1)
+        order = np.argsort(group, kind="stable")
+        g = group[order]
+        starts = np.flatnonzero(np.concatenate([[True], g[1:] != g[:-1]]))
+        merged = box[order]
+        box = np.column_stack([
+            np.minimum.reduceat(merged[:, :2], starts, axis=0),
+            np.maximum.reduceat(merged[:, 2:], starts, axis=0),
+        ])
+    return box
+
+
+def _gather(image: np.ndarray, regions: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``regions`` of ``image`` packed on shelves into one zero-filled mosaic.
+
+    Regions are kept one zero pixel apart (a zero pixel is no marker colour, so the mosaic's
+    mask in each region equals the frame's). Returns the mosaic and ``(R, 2)`` the (x, y) of each
+    region's top-left corner in it.
+    """
+    sizes = regions[:, 2:] - regions[:, :2]
+    order = np.argsort(-sizes[:, 1], kind="stable")
+    at = np.zeros((regions.shape[0], 2), np.int64)
+    x = y = shelf = 0
+    for r in order.tolist():
+        rw, rh = int(sizes[r, 0]), int(sizes[r, 1])
+        if x and x + rw > width:
+            x, y = 0, y + shelf + 1
+            shelf = 0
+        at[r] = (x, y)
+        x += rw + 1
+        shelf = max(shelf, rh)
+    mosaic = np.zeros((y + shelf, max(width, int(sizes[:, 0].max())), image.shape[2]), image.dtype)
+    for r in order.tolist():
+        x0, y0, x1, y1 = regions[r].tolist()
+        mx, my = at[r].tolist()
+        mosaic[my : my + y1 - y0, mx : mx + x1 - x0] = image[y0:y1, x0:x1]
+    return mosaic, at
+
+
 def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
     """Positions of the "any marker colour" blobs of a frame (the find pass).
 
@@ -265,17 +334,24 @@ def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig)
     h, w = image.shape[:2]
     small = image if s == 1 else cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
     hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
-    mask = colour_mask(hsv, table, config)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    if not contours:
+    # The hue split only ever removes pixels of the saturated-and-bright mask, and looks at a
+    # pixel's 3x3 neighbourhood: it runs on the regions around that mask's components only.
+    lo, hi = _contour_boxes(cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255)))
+    big = np.prod((hi - lo + 1) * s, axis=1) >= config.min_area_px  # a part is never larger
+    if not big.any():
         return np.empty((0, 2))
-    lengths = np.fromiter((len(c) for c in contours), dtype=np.int64, count=len(contours))
-    points = np.concatenate(contours).reshape(-1, 2)
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    lo = np.minimum.reduceat(points, starts, axis=0)
-    hi = np.maximum.reduceat(points, starts, axis=0)
+    regions = _disjoint_regions(lo[big], hi[big], hsv.shape[:2])
+    mosaic, at = _gather(hsv, regions, hsv.shape[1])
+    lo, hi = _contour_boxes(colour_mask(mosaic, table, config))
+    if lo.shape[0] == 0:
+        return np.empty((0, 2))
+    # Back to the frame: the region each box lies in (regions are disjoint in the mosaic).
+    size_r = regions[:, 2:] - regions[:, :2]
+    within = np.all((lo[:, None, :] >= at[None, :, :]) & (lo[:, None, :] < at[None, :, :] + size_r[None, :, :]), axis=2)
+    shift = (regions[:, :2] - at)[np.argmax(within, axis=1)]
+    lo, hi = lo + shift, hi + shift
     size = (hi - lo + 1) * s
-    sh, sw = mask.shape
+    sh, sw = hsv.shape[:2]
     inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
     box_area = size[:, 0] * size[:, 1]
     max_side = config.patch_px - 2
