@@ -365,31 +365,36 @@ def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig)
     return centre * s + (s - 1) / 2.0
 
 
+#: Fewest pixels in the bounding box of a blob of the coarse search (a lone pixel is noise more often than a disc).
+_SEARCH_MIN_AREA = 2
+
+
 def search_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig, downscale: int) -> np.ndarray:
     """Centres (full-resolution pixels) of the marker-coloured blobs of a coarsely downscaled frame.
 
     A cheap look over the whole frame for blobs that nothing tracked explains (a robot lost or
-    new): the frame area-averaged ``downscale`` times, converted to HSV and thresholded at the
-    lowest saturation and value of the colour classes, ``connectedComponentsWithStats``. Blobs
-    touching the border of the downscaled frame are dropped. Merged discs and imprecise centres do
-    not matter here: a blob only says where to look closer.
+    new): the frame downscaled ``downscale`` times (linear interpolation: at an even factor, each
+    pixel is the mean of the 2x2 pixels at its block's centre), converted to HSV, thresholded at
+    the lowest saturation and value of the colour classes, one ``findContours``. Blobs of a
+    single pixel and blobs touching the border of the downscaled frame are dropped. Merged discs
+    and imprecise centres do not matter here: a blob only says where to look closer.
 
     Returns
     -------
-    ``(K, 2)`` centroids of the blobs, full-resolution pixels.
+    ``(K, 2)`` centres of the blobs' bounding boxes, full-resolution pixels.
     """
     s = int(downscale)
     h, w = image.shape[:2]
-    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
+    # A fraction of the cost of area averaging; the 2x2 mean and the area floor keep noise
+    # specks from passing for discs.
+    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_LINEAR)
     hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
     mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
-    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, None, None, None, 8, cv2.CV_32S)
-    if n <= 1:
-        return np.empty((0, 2))
-    x, y, bw, bh = (stats[1:, i] for i in range(4))
+    lo, hi = _contour_boxes(mask)
     sh, sw = mask.shape
-    inside = (x > 0) & (y > 0) & (x + bw < sw) & (y + bh < sh)
-    return centroids[1:][inside] * s + (s - 1) / 2.0
+    inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
+    keep = inside & (np.prod(hi - lo + 1, axis=1) >= _SEARCH_MIN_AREA)
+    return (lo[keep] + hi[keep]) / 2.0 * s + (s - 1) / 2.0
 
 
 def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig) -> Blobs:
