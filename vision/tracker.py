@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from calibration.camera import CameraModel
+from calibration.white_balance import frame_gains
 from vision.detect import Blobs, ColourTable, DetectConfig, detect, search_candidates
 from vision.errors import VisionError
 from vision.frames import Frame
@@ -64,6 +65,9 @@ class TrackerConfig:
         Extra room (pixels) around a predicted disc in the windowed detection.
     search_downscale:
         Downscaling factor of the per-tick search for unexplained blobs (integer >= 1).
+    white_balance_every:
+        Re-estimate each camera's white balance (:func:`calibration.white_balance.neutral_gains`)
+        every this many ticks (and at its first frame); the colours are judged after it.
     detect, identify, tracking:
         Settings of the stages.
     """
@@ -74,6 +78,7 @@ class TrackerConfig:
     full_frame_every: int = 10
     window_margin_px: float = 12.0
     search_downscale: int = 4
+    white_balance_every: int = 10
     detect: DetectConfig = field(default_factory=DetectConfig)
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
@@ -86,6 +91,10 @@ class TrackerConfig:
         if not isinstance(self.search_downscale, int) or self.search_downscale < 1:
             raise VisionError(
                 f"tracker config: search_downscale must be an integer >= 1, got {self.search_downscale!r}"
+            )
+        if not isinstance(self.white_balance_every, int) or self.white_balance_every < 1:
+            raise VisionError(
+                f"tracker config: white_balance_every must be an integer >= 1, got {self.white_balance_every!r}"
             )
         if not isinstance(self.full_frame_every, int) or self.full_frame_every < 1:
             raise VisionError(
@@ -193,6 +202,7 @@ class Tracker:
         self._stale = [0] * n
         self._last_ts: list[float | None] = [None] * n
         self._clutter: list[np.ndarray] = [np.empty((0, 2))] * n
+        self._gains: list[np.ndarray | None] = [None] * n
         self._tick = 0
         self.last: tuple[CameraTick, ...] = ()
 
@@ -298,15 +308,18 @@ class Tracker:
         Returns the blobs, the markers and whether the whole frame was searched.
         """
         plane = self.planes[c]
-        search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale)
+        gains = self._gains[c]
+        if gains is None or self._tick % self.config.white_balance_every == 0:
+            gains = self._gains[c] = frame_gains(frame.image)
+        search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale, gains)
         if not full:
             targets, expected = self._predicted_pixels(c, frame.timestamp)
-            blobs = detect(frame.image, self.table, self.window_config, targets=targets)
+            blobs = detect(frame.image, self.table, self.window_config, targets=targets, gains=gains)
             found = self.identifier.identify(blobs, plane)
             known = np.concatenate([targets, blobs.uv, self._clutter[c]])
             if np.isin(expected, found.ids).all() and not _far_from(search, known, self._explained_px).any():
                 return blobs, found, False
-        blobs = detect(frame.image, self.table, self.find_config)
+        blobs = detect(frame.image, self.table, self.find_config, gains=gains)
         found = self.identifier.identify(blobs, plane)
         self._clutter[c] = search[_far_from(search, np.concatenate([found.body_uv, found.head_uv]), self._explained_px)]
         return blobs, found, True
