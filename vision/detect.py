@@ -51,7 +51,6 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from calibration.colours import ColourClass
 from calibration.white_balance import gains_lut
@@ -448,12 +447,18 @@ def refine(
     oy = _clamp(np.rint(targets[:, 1]).astype(np.int64) - p // 2, 0, h - p)
     k = targets.shape[0]
     # The patches side by side in one wide mosaic (OpenCV's cost is per row: keep rows long).
-    windows = sliding_window_view(image, (p, p), axis=(0, 1))
-    mosaic = np.ascontiguousarray(windows[oy, ox].transpose(2, 0, 3, 1)).reshape(p, k * p, 3)
+    # One slice copy per patch costs less than any strided gather of them all.
+    patches = np.empty((p, k, p, 3), np.uint8)
+    for i, (x, y) in enumerate(zip(ox.tolist(), oy.tolist(), strict=True)):
+        patches[:, i] = image[y : y + p, x : x + p]
+    mosaic = patches.reshape(p, k * p, 3)
     hsv = cv2.cvtColor(_balanced(mosaic, gains), cv2.COLOR_BGR2HSV)
     mask = colour_mask(hsv, table, config)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
-    n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_32S)
+    # 16-bit labels (cheaper to compare) when there cannot be 65 535 components: at most one
+    # per 2x2 pixels with 8-connectivity.
+    few = (p + 1) * (k * p + 1) // 4 < 65535
+    n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_16U if few else cv2.CV_32S)
     if n <= 1:
         return Blobs(colour_names=table.names)
     lab3 = labels.reshape(p, k, p)  # (row, patch, column) view of the wide mosaic
@@ -484,24 +489,24 @@ def refine(
     found = chosen > 0
 
     # Moments of each chosen component, weighted by chroma within its mask dilated by one pixel.
-    own = lab3 == chosen[None, :, None]
-    own8 = own.view(np.uint8).reshape(p, k * p)
+    none = np.iinfo(labels.dtype).max  # the label of no component
+    own8 = (lab3 == np.where(found, chosen, none).astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
     grown8 = cv2.dilate(own8, _KERNEL_3X3)
-    hue8, sat8, val8 = cv2.split(hsv)
-    chroma8 = cv2.multiply(sat8, val8, scale=1.0 / 255.0)
+    chroma8 = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
     floor8 = int(round(config.floor_chroma * 255))
-    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8).astype(np.float32).reshape(p, k, p)
-    # Sums over each patch's rows and columns (float32 is exact enough here: a relative 1e-7 of
-    # a centroid is 1e-5 px), then the moments from them.
+    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8, dtype=cv2.CV_32F)  # (row, patch x column)
+    # Sums over each patch's rows and columns, then the moments from them. The weights are
+    # integers, so every sum is exact whatever its order (float32 up to 2^24, then float64).
     grid32 = np.arange(p, dtype=np.float32)
-    col_w = wgt.sum(axis=0).astype(np.float64)  # (patch, column)
-    row_w = wgt.sum(axis=2).T.astype(np.float64)  # (patch, row)
+    col_w = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # (patch, column)
+    row_w = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(p, k).T  # (patch, row)
+    col_wy = cv2.reduce(wgt * grid32[:, None], 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # sum of w y
     sw = col_w.sum(axis=1)
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it
     # (a dark top lets blends of disc and top pass, a light one does not).
-    box = cv2.blur(wgt.reshape(p, k * p), (3, 3)).reshape(p, k, p)
-    peak = np.where(own, box, 0.0).max(axis=2).max(axis=0).astype(np.float64)
+    box = cv2.multiply(cv2.blur(wgt, (3, 3)), own8, dtype=cv2.CV_32F)
+    peak = cv2.reduce(box, 0, cv2.REDUCE_MAX).reshape(k, p).max(axis=1).astype(np.float64)
     area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
     ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
     sw = np.where(ok, sw, 1.0)
@@ -512,8 +517,7 @@ def refine(
     my = (row_w * grid).sum(axis=1) / sw
     cxx = np.maximum((col_w * grid2).sum(axis=1) / sw - mx * mx, 0.0)
     cyy = np.maximum((row_w * grid2).sum(axis=1) / sw - my * my, 0.0)
-    row_wx = (wgt * grid32).sum(axis=2).astype(np.float64)  # (row, patch): sum of w x per row
-    cxy = (row_wx * grid[:, None]).sum(axis=0) / sw - mx * my
+    cxy = (col_wy * grid).sum(axis=1) / sw - mx * my
     # Colour: mean hue, saturation and value of the blob's pixels in a 5x5 window at its centroid
     # (hue as the mean difference to the window's first blob pixel, wrapped to half a turn).
     wr = _clamp(np.rint(my).astype(np.int64), 2, p - 3)[:, None] + _OFF5[None, :, 0]
@@ -521,19 +525,20 @@ def refine(
     col_idx = ar[:, None] * p + wc
     inside = own8[wr, col_idx].astype(bool)
     n_in = np.maximum(inside.sum(axis=1), 1)
-    hue_w = hue8[wr, col_idx].astype(np.int16)
+    hsv_w = hsv[wr, col_idx]  # (patch, window pixel, channel)
+    hue_w = hsv_w[:, :, 0].astype(np.int16)
     ref_hue = hue_w[ar, np.argmax(inside, axis=1)]
     dh = (hue_w - ref_hue[:, None] + 90) % 180 - 90
     mean_dh = np.where(inside, dh, 0).sum(axis=1) / n_in
-    sat = np.where(inside, sat8[wr, col_idx], 0).sum(axis=1) / (255.0 * n_in)
-    val = np.where(inside, val8[wr, col_idx], 0).sum(axis=1) / (255.0 * n_in)
+    sat = np.where(inside, hsv_w[:, :, 1], 0).sum(axis=1) / (255.0 * n_in)
+    val = np.where(inside, hsv_w[:, :, 2], 0).sum(axis=1) / (255.0 * n_in)
     uv = np.column_stack([mx + ox, my + oy])
     # One blob seen from two targets: keep one copy.
     keep = ok.copy()
     if k > 1:
-        d = np.hypot(uv[:, None, 0] - uv[None, :, 0], uv[:, None, 1] - uv[None, :, 1])
-        dup = (d < 1.0) & ok[:, None] & ok[None, :]
-        keep &= ~np.triu(dup, k=1).any(axis=0)
+        d2 = np.square(uv[:, None, 0] - uv[None, :, 0]) + np.square(uv[:, None, 1] - uv[None, :, 1])
+        dup = (d2 < 1.0) & ok[:, None] & ok[None, :] & (ar[:, None] < ar[None, :])  # j copies an earlier i
+        keep &= ~dup.any(axis=0)
     uv, area = uv[keep], area[keep]
     cxx, cyy, cxy = cxx[keep], cyy[keep], cxy[keep]
     hue = (2.0 * (ref_hue[keep] + mean_dh[keep])) % 360.0
