@@ -46,6 +46,7 @@ ring or a ragged blob).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -182,9 +183,28 @@ def _any_colour_low(config: DetectConfig, table: ColourTable) -> tuple[int, int,
     return (0, int(np.ceil(sat * 255)), int(np.ceil(val * 255)))
 
 
+#: Every 8-bit level at many offsets (a vector loop's body and its tail), in each channel.
+_LEVELS = (np.arange(256 * 17 + 7) % 256).astype(np.uint8)[None, :, None].repeat(3, axis=2)
+
+
+@functools.lru_cache(maxsize=16)
+def _gain_op(gains: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray | None]:
+    """The lookup table of white-balance ``gains``, and their diagonal matrix for ``cv2.transform``.
+
+    ``cv2.transform`` costs a third of a three-channel ``cv2.LUT``, but rounds a level now and
+    then the other way: the matrix is given only when it maps every level to the same bytes.
+    """
+    lut = gains_lut(np.array(gains))
+    matrix = np.diag(gains)
+    return lut, matrix if np.array_equal(cv2.transform(_LEVELS, matrix), cv2.LUT(_LEVELS, lut)) else None
+
+
 def _balanced(image: np.ndarray, gains: np.ndarray | None) -> np.ndarray:
     """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None)."""
-    return image if gains is None else cv2.LUT(image, gains_lut(gains))
+    if gains is None:
+        return image
+    lut, matrix = _gain_op(tuple(float(g) for g in np.asarray(gains).reshape(3)))
+    return cv2.LUT(image, lut) if matrix is None else cv2.transform(image, matrix)
 
 
 def colour_mask(hsv: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
