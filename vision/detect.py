@@ -399,7 +399,7 @@ def find_candidates(
     return centre * s + (s - 1) / 2.0
 
 
-#: Fewest pixels in the bounding box of a blob of the coarse search (a lone pixel is noise more often than a disc).
+#: Fewest pixels in the bounding box of a blob of the coarse search.
 _SEARCH_MIN_AREA = 2
 
 
@@ -409,11 +409,12 @@ def search_candidates(
     """Centres (full-resolution pixels) of the marker-coloured blobs of a coarsely downscaled frame.
 
     A cheap look over the whole frame for blobs that nothing tracked explains (a robot lost or
-    new): the frame downscaled ``downscale`` times (linear interpolation: at an even factor, each
-    pixel is the mean of the 2x2 pixels at its block's centre), white-balanced, converted to
-    HSV, thresholded as the mask of step 0 is before its hue split, one ``findContours``. Blobs of a
-    single pixel and blobs touching the border of the downscaled frame are dropped. Merged discs
-    and imprecise centres do not matter here: a blob only says where to look closer.
+    new): one pixel of every ``downscale`` x ``downscale`` block (the one at or after its centre:
+    ``cv2.INTER_NEAREST_EXACT``, which reads only every ``downscale``-th row of the frame),
+    white-balanced, converted to HSV, thresholded as the mask of step 0 is before its hue split,
+    one ``findContours``. Blobs of a single pixel (noise more often than a disc) and blobs
+    touching the border of the downscaled frame are dropped. Merged discs and imprecise centres
+    do not matter here: a blob only says where to look closer.
 
     Returns
     -------
@@ -421,9 +422,7 @@ def search_candidates(
     """
     s = int(downscale)
     h, w = image.shape[:2]
-    # A fraction of the cost of area averaging; the 2x2 mean and the area floor keep noise
-    # specks from passing for discs.
-    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_LINEAR)
+    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_NEAREST_EXACT)
     hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
     mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
     chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
@@ -432,7 +431,7 @@ def search_candidates(
     sh, sw = mask.shape
     inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
     keep = inside & (np.prod(hi - lo + 1, axis=1) >= _SEARCH_MIN_AREA)
-    return (lo[keep] + hi[keep]) / 2.0 * s + (s - 1) / 2.0
+    return (lo[keep] + hi[keep]) / 2.0 * s + s // 2  # pixel i of the small frame is s i + s // 2
 
 
 def refine(
