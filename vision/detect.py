@@ -17,8 +17,12 @@ pass per colour.
    a tint or blurred into its neighbour stays whole.
 1. **Find** (skipped when the caller gives target positions, e.g. the tracker's predictions): the
    frame downscaled ``downscale`` times (area averaging; 1, full resolution, keeps a 1 px gap
-   between the discs), converted to HSV once, masked, one ``findContours`` (outer boundaries, also those inside another blob's holes); bounding boxes of all
-   contours at once (``reduceat``). Blobs touching the image border are dropped (a disc cut by the
+   between the discs), converted to HSV once, thresholded (saturated and bright enough); the
+   hue split of step 0 then runs only on the regions around that threshold's components
+   (merged until disjoint, gathered into one mosaic), which gives the mask of the whole frame
+   at a fraction of its cost; one ``findContours`` (outer boundaries, also those inside another
+   blob's holes: a disc on a robot's top amid a saturated floor); bounding boxes of all contours at once
+   (``reduceat``). Blobs touching the image border are dropped (a disc cut by the
    border has a biased centroid). :func:`search_candidates` is a cheaper, coarser look (any blob
    of marker colour on a frame downscaled several times) for blobs nothing explains.
 2. **Refine**: a ``patch_px`` square of the full-resolution frame around each candidate is
@@ -43,12 +47,12 @@ ring or a ragged blob).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from calibration.colours import ColourClass
 from calibration.white_balance import gains_lut
@@ -180,9 +184,28 @@ def _any_colour_low(config: DetectConfig, table: ColourTable) -> tuple[int, int,
     return (0, int(np.ceil(sat * 255)), int(np.ceil(val * 255)))
 
 
+#: Every 8-bit level at many offsets (a vector loop's body and its tail), in each channel.
+_LEVELS = (np.arange(256 * 17 + 7) % 256).astype(np.uint8)[None, :, None].repeat(3, axis=2)
+
+
+@functools.lru_cache(maxsize=16)
+def _gain_op(gains: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray | None]:
+    """The lookup table of white-balance ``gains``, and their diagonal matrix for ``cv2.transform``.
+
+    ``cv2.transform`` costs a third of a three-channel ``cv2.LUT``, but rounds a level now and
+    then the other way: the matrix is given only when it maps every level to the same bytes.
+    """
+    lut = gains_lut(np.array(gains))
+    matrix = np.diag(gains)
+    return lut, matrix if np.array_equal(cv2.transform(_LEVELS, matrix), cv2.LUT(_LEVELS, lut)) else None
+
+
 def _balanced(image: np.ndarray, gains: np.ndarray | None) -> np.ndarray:
     """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None)."""
-    return image if gains is None else cv2.LUT(image, gains_lut(gains))
+    if gains is None:
+        return image
+    lut, matrix = _gain_op(tuple(float(g) for g in np.asarray(gains).reshape(3)))
+    return cv2.LUT(image, lut) if matrix is None else cv2.transform(image, matrix)
 
 
 def colour_mask(hsv: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
@@ -257,6 +280,78 @@ class ColourTable:
         return np.where(ok.any(axis=1), best, -1).astype(np.int64)
 
 
+def _contour_boxes(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding boxes of the outer contours of ``mask``: ``(lo, hi)``, ``(K, 2)`` inclusive (x, y) corners.
+
+    Outer contours at every level: a blob inside another blob's hole (a disc on a robot's top, the
+    top a hole in a saturated floor's blob, a wooden table) has its own box.
+    """
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if contours:
+        contours = [c for c, parent in zip(contours, hierarchy[0, :, 3], strict=True) if parent < 0]
+    if not contours:
+        return np.empty((0, 2), np.int64), np.empty((0, 2), np.int64)
+    lengths = np.fromiter((len(c) for c in contours), dtype=np.int64, count=len(contours))
+    points = np.concatenate(contours).reshape(-1, 2)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    return np.minimum.reduceat(points, starts, axis=0), np.maximum.reduceat(points, starts, axis=0)
+
+
+def _disjoint_regions(lo: np.ndarray, hi: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``(R, 4)`` disjoint boxes ``(x0, y0, x1, y1)`` (end exclusive) covering the given boxes with a 1 px rim.
+
+    Boxes whose rims overlap are merged until none do, so every 8-connected component of the
+    mask the boxes came from lies whole inside one region, with its 3x3 neighbourhood.
+    """
+    h, w = shape
+    box = np.column_stack([np.maximum(lo - 1, 0), np.minimum(hi + 2, [w, h])])
+    while box.shape[0] > 1:
+        over = (
+            (box[:, None, 0] < box[None, :, 2]) & (box[None, :, 0] < box[:, None, 2])
+            & (box[:, None, 1] < box[None, :, 3]) & (box[None, :, 1] < box[:, None, 3])
+        )
+        if np.count_nonzero(over) == box.shape[0]:
+            break
+        # Each box takes the smallest index of the boxes it overlaps; groups merge as the loop repeats.
+        group = np.argmax(over, axis=1)
+        order = np.argsort(group, kind="stable")
+        g = group[order]
+        starts = np.flatnonzero(np.concatenate([[True], g[1:] != g[:-1]]))
+        merged = box[order]
+        box = np.column_stack([
+            np.minimum.reduceat(merged[:, :2], starts, axis=0),
+            np.maximum.reduceat(merged[:, 2:], starts, axis=0),
+        ])
+    return box
+
+
+def _gather(image: np.ndarray, regions: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``regions`` of ``image`` packed on shelves into one zero-filled mosaic.
+
+    Regions are kept one zero pixel apart (a zero pixel is no marker colour, so the mosaic's
+    mask in each region equals the frame's). Returns the mosaic and ``(R, 2)`` the (x, y) of each
+    region's top-left corner in it.
+    """
+    sizes = regions[:, 2:] - regions[:, :2]
+    order = np.argsort(-sizes[:, 1], kind="stable")
+    at = np.zeros((regions.shape[0], 2), np.int64)
+    x = y = shelf = 0
+    for r in order.tolist():
+        rw, rh = int(sizes[r, 0]), int(sizes[r, 1])
+        if x and x + rw > width:
+            x, y = 0, y + shelf + 1
+            shelf = 0
+        at[r] = (x, y)
+        x += rw + 1
+        shelf = max(shelf, rh)
+    mosaic = np.zeros((y + shelf, max(width, int(sizes[:, 0].max())), image.shape[2]), image.dtype)
+    for r in order.tolist():
+        x0, y0, x1, y1 = regions[r].tolist()
+        mx, my = at[r].tolist()
+        mosaic[my : my + y1 - y0, mx : mx + x1 - x0] = image[y0:y1, x0:x1]
+    return mosaic, at
+
+
 def find_candidates(
     image: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
 ) -> np.ndarray:
@@ -280,21 +375,24 @@ def find_candidates(
     h, w = image.shape[:2]
     small = image if s == 1 else cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
     hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
-    mask = colour_mask(hsv, table, config)
-    # Two levels (outer boundaries and holes): a disc on a robot's top is a blob of its own inside
-    # a hole of a saturated floor's blob (a wooden table), which the outer boundaries alone miss.
-    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    if contours:
-        contours = [c for c, parent in zip(contours, hierarchy[0, :, 3], strict=True) if parent < 0]
-    if not contours:
+    # The hue split only ever removes pixels of the saturated-and-bright mask, and looks at a
+    # pixel's 3x3 neighbourhood: it runs on the regions around that mask's components only.
+    lo, hi = _contour_boxes(cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255)))
+    big = np.prod((hi - lo + 1) * s, axis=1) >= config.min_area_px  # a part is never larger
+    if not big.any():
         return np.empty((0, 2))
-    lengths = np.fromiter((len(c) for c in contours), dtype=np.int64, count=len(contours))
-    points = np.concatenate(contours).reshape(-1, 2)
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    lo = np.minimum.reduceat(points, starts, axis=0)
-    hi = np.maximum.reduceat(points, starts, axis=0)
+    regions = _disjoint_regions(lo[big], hi[big], hsv.shape[:2])
+    mosaic, at = _gather(hsv, regions, hsv.shape[1])
+    lo, hi = _contour_boxes(colour_mask(mosaic, table, config))
+    if lo.shape[0] == 0:
+        return np.empty((0, 2))
+    # Back to the frame: the region each box lies in (regions are disjoint in the mosaic).
+    size_r = regions[:, 2:] - regions[:, :2]
+    within = np.all((lo[:, None, :] >= at[None, :, :]) & (lo[:, None, :] < at[None, :, :] + size_r[None, :, :]), axis=2)
+    shift = (regions[:, :2] - at)[np.argmax(within, axis=1)]
+    lo, hi = lo + shift, hi + shift
     size = (hi - lo + 1) * s
-    sh, sw = mask.shape
+    sh, sw = hsv.shape[:2]
     inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
     box_area = size[:, 0] * size[:, 1]
     max_side = config.patch_px - 2
@@ -308,35 +406,39 @@ def find_candidates(
     return centre * s + (s - 1) / 2.0
 
 
+#: Fewest pixels in the bounding box of a blob of the coarse search.
+_SEARCH_MIN_AREA = 2
+
+
 def search_candidates(
     image: np.ndarray, table: ColourTable, config: DetectConfig, downscale: int, gains: np.ndarray | None = None
 ) -> np.ndarray:
     """Centres (full-resolution pixels) of the marker-coloured blobs of a coarsely downscaled frame.
 
     A cheap look over the whole frame for blobs that nothing tracked explains (a robot lost or
-    new): the frame area-averaged ``downscale`` times, converted to HSV and thresholded at the
-    lowest saturation and value of the colour classes, ``connectedComponentsWithStats``. Blobs
-    touching the border of the downscaled frame are dropped. Merged discs and imprecise centres do
-    not matter here: a blob only says where to look closer.
+    new): one pixel of every ``downscale`` x ``downscale`` block (the one at or after its centre:
+    ``cv2.INTER_NEAREST_EXACT``, which reads only every ``downscale``-th row of the frame),
+    white-balanced, converted to HSV, thresholded as the mask of step 0 is before its hue split,
+    one ``findContours``. Blobs of a single pixel (noise more often than a disc) and blobs
+    touching the border of the downscaled frame are dropped. Merged discs and imprecise centres
+    do not matter here: a blob only says where to look closer.
 
     Returns
     -------
-    ``(K, 2)`` centroids of the blobs, full-resolution pixels.
+    ``(K, 2)`` centres of the blobs' bounding boxes, full-resolution pixels.
     """
     s = int(downscale)
     h, w = image.shape[:2]
-    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
+    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_NEAREST_EXACT)
     hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
     mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
     chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
     mask = cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE))
-    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, None, None, None, 8, cv2.CV_32S)
-    if n <= 1:
-        return np.empty((0, 2))
-    x, y, bw, bh = (stats[1:, i] for i in range(4))
+    lo, hi = _contour_boxes(mask)
     sh, sw = mask.shape
-    inside = (x > 0) & (y > 0) & (x + bw < sw) & (y + bh < sh)
-    return centroids[1:][inside] * s + (s - 1) / 2.0
+    inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
+    keep = inside & (np.prod(hi - lo + 1, axis=1) >= _SEARCH_MIN_AREA)
+    return (lo[keep] + hi[keep]) / 2.0 * s + s // 2  # pixel i of the small frame is s i + s // 2
 
 
 def refine(
@@ -371,12 +473,18 @@ def refine(
     oy = _clamp(np.rint(targets[:, 1]).astype(np.int64) - p // 2, 0, h - p)
     k = targets.shape[0]
     # The patches side by side in one wide mosaic (OpenCV's cost is per row: keep rows long).
-    windows = sliding_window_view(image, (p, p), axis=(0, 1))
-    mosaic = np.ascontiguousarray(windows[oy, ox].transpose(2, 0, 3, 1)).reshape(p, k * p, 3)
+    # One slice copy per patch costs less than any strided gather of them all.
+    patches = np.empty((p, k, p, 3), np.uint8)
+    for i, (x, y) in enumerate(zip(ox.tolist(), oy.tolist(), strict=True)):
+        patches[:, i] = image[y : y + p, x : x + p]
+    mosaic = patches.reshape(p, k * p, 3)
     hsv = cv2.cvtColor(_balanced(mosaic, gains), cv2.COLOR_BGR2HSV)
     mask = colour_mask(hsv, table, config)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
-    n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_32S)
+    # 16-bit labels (cheaper to compare) when there cannot be 65 535 components: at most one
+    # per 2x2 pixels with 8-connectivity.
+    few = (p + 1) * (k * p + 1) // 4 < 65535
+    n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_16U if few else cv2.CV_32S)
     if n <= 1:
         return Blobs(colour_names=table.names)
     lab3 = labels.reshape(p, k, p)  # (row, patch, column) view of the wide mosaic
@@ -407,24 +515,24 @@ def refine(
     found = chosen > 0
 
     # Moments of each chosen component, weighted by chroma within its mask dilated by one pixel.
-    own = lab3 == chosen[None, :, None]
-    own8 = own.view(np.uint8).reshape(p, k * p)
+    none = np.iinfo(labels.dtype).max  # the label of no component
+    own8 = (lab3 == np.where(found, chosen, none).astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
     grown8 = cv2.dilate(own8, _KERNEL_3X3)
-    hue8, sat8, val8 = cv2.split(hsv)
-    chroma8 = cv2.multiply(sat8, val8, scale=1.0 / 255.0)
+    chroma8 = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
     floor8 = int(round(config.floor_chroma * 255))
-    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8).astype(np.float32).reshape(p, k, p)
-    # Sums over each patch's rows and columns (float32 is exact enough here: a relative 1e-7 of
-    # a centroid is 1e-5 px), then the moments from them.
+    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8, dtype=cv2.CV_32F)  # (row, patch x column)
+    # Sums over each patch's rows and columns, then the moments from them. The weights are
+    # integers, so every sum is exact whatever its order (float32 up to 2^24, then float64).
     grid32 = np.arange(p, dtype=np.float32)
-    col_w = wgt.sum(axis=0).astype(np.float64)  # (patch, column)
-    row_w = wgt.sum(axis=2).T.astype(np.float64)  # (patch, row)
+    col_w = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # (patch, column)
+    row_w = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(p, k).T  # (patch, row)
+    col_wy = cv2.reduce(wgt * grid32[:, None], 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # sum of w y
     sw = col_w.sum(axis=1)
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it
     # (a dark top lets blends of disc and top pass, a light one does not).
-    box = cv2.blur(wgt.reshape(p, k * p), (3, 3)).reshape(p, k, p)
-    peak = np.where(own, box, 0.0).max(axis=2).max(axis=0).astype(np.float64)
+    box = cv2.multiply(cv2.blur(wgt, (3, 3)), own8, dtype=cv2.CV_32F)
+    peak = cv2.reduce(box, 0, cv2.REDUCE_MAX).reshape(k, p).max(axis=1).astype(np.float64)
     area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
     ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
     sw = np.where(ok, sw, 1.0)
@@ -435,8 +543,7 @@ def refine(
     my = (row_w * grid).sum(axis=1) / sw
     cxx = np.maximum((col_w * grid2).sum(axis=1) / sw - mx * mx, 0.0)
     cyy = np.maximum((row_w * grid2).sum(axis=1) / sw - my * my, 0.0)
-    row_wx = (wgt * grid32).sum(axis=2).astype(np.float64)  # (row, patch): sum of w x per row
-    cxy = (row_wx * grid[:, None]).sum(axis=0) / sw - mx * my
+    cxy = (col_wy * grid).sum(axis=1) / sw - mx * my
     # Colour: mean hue, saturation and value of the blob's pixels in a 5x5 window at its centroid
     # (hue as the mean difference to the window's first blob pixel, wrapped to half a turn).
     wr = _clamp(np.rint(my).astype(np.int64), 2, p - 3)[:, None] + _OFF5[None, :, 0]
@@ -444,19 +551,20 @@ def refine(
     col_idx = ar[:, None] * p + wc
     inside = own8[wr, col_idx].astype(bool)
     n_in = np.maximum(inside.sum(axis=1), 1)
-    hue_w = hue8[wr, col_idx].astype(np.int16)
+    hsv_w = hsv[wr, col_idx]  # (patch, window pixel, channel)
+    hue_w = hsv_w[:, :, 0].astype(np.int16)
     ref_hue = hue_w[ar, np.argmax(inside, axis=1)]
     dh = (hue_w - ref_hue[:, None] + 90) % 180 - 90
     mean_dh = np.where(inside, dh, 0).sum(axis=1) / n_in
-    sat = np.where(inside, sat8[wr, col_idx], 0).sum(axis=1) / (255.0 * n_in)
-    val = np.where(inside, val8[wr, col_idx], 0).sum(axis=1) / (255.0 * n_in)
+    sat = np.where(inside, hsv_w[:, :, 1], 0).sum(axis=1) / (255.0 * n_in)
+    val = np.where(inside, hsv_w[:, :, 2], 0).sum(axis=1) / (255.0 * n_in)
     uv = np.column_stack([mx + ox, my + oy])
     # One blob seen from two targets: keep one copy.
     keep = ok.copy()
     if k > 1:
-        d = np.hypot(uv[:, None, 0] - uv[None, :, 0], uv[:, None, 1] - uv[None, :, 1])
-        dup = (d < 1.0) & ok[:, None] & ok[None, :]
-        keep &= ~np.triu(dup, k=1).any(axis=0)
+        d2 = np.square(uv[:, None, 0] - uv[None, :, 0]) + np.square(uv[:, None, 1] - uv[None, :, 1])
+        dup = (d2 < 1.0) & ok[:, None] & ok[None, :] & (ar[:, None] < ar[None, :])  # j copies an earlier i
+        keep &= ~dup.any(axis=0)
     uv, area = uv[keep], area[keep]
     cxx, cyy, cxy = cxx[keep], cyy[keep], cxy[keep]
     hue = (2.0 * (ref_hue[keep] + mean_dh[keep])) % 360.0
