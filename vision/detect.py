@@ -8,9 +8,14 @@ results.
 The cost does not grow with the number of colours: there is one "any marker colour" mask, not one
 pass per colour.
 
+White balance: every function takes optional ``gains`` (b, g, r), applied to the pixels before
+they are converted to HSV (:mod:`calibration.white_balance`; the tracker estimates them from the
+robots' neutral tops), so a drifting camera white balance moves no hue.
+
 0. **Mask** (:func:`colour_mask`): a pixel is "marker coloured" when it is saturated and bright
-   enough to be any marker colour (the lowest thresholds of the colour classes, one ``inRange``).
-   A pixel whose 3x3 neighbourhood of marker-coloured pixels spans more than ``split_hue_deg`` of
+   enough to be any marker colour (the lowest thresholds of the colour classes, one ``inRange``)
+   and its chroma (HSV saturation times value: max - min of BGR) reaches ``chroma_min``: on a dark
+   top the saturation of a grey pixel is mostly noise, its chroma is not. A pixel whose 3x3 neighbourhood of marker-coloured pixels spans more than ``split_hue_deg`` of
    hue is dropped: the two discs of a marker differ in colour (the default classes by 60
    degrees), so they stay apart however narrow the gap between them is and whatever the top under
    them (a dark top mixed into a disc's edge keeps its hue), while a disc whose hue is shifted by
@@ -37,7 +42,8 @@ pass per colour.
    patches at once (numpy reductions), no per-blob Python loop.
 3. **Classify** each blob by the mean hue (on the circle), saturation and value of its pixels in
    a 5x5 window at its centroid, against the colour classes (nearest hue centre within its
-   tolerance).
+   tolerance; saturation and value at least 0.6 times the class's minima, since a small disc
+   blurred into its neutral top keeps its hue but not its saturation).
 
 Shape figures for the identification stage: ``roundness`` (square root of the ratio of the
 blob's second-moment eigenvalues: 1 for a disc seen head-on) and ``fill`` (the weighted area over
@@ -70,6 +76,10 @@ class DetectConfig:
         (the default) takes the lowest thresholds of the colour classes, the saturation's times
         0.6 (a small disc blurred into a light top loses saturation at its edges, and a blob is
         classified by its centre against the classes' own thresholds anyway).
+    chroma_min:
+        Chroma (max - min of BGR, 0..1 of 255) a pixel needs to count as "some marker colour"
+        (after the white balance): above the sensor noise of a dark top, below a disc's
+        blurred edge.
     floor_chroma:
         Chroma (0..1 of 255) of the floor, subtracted from the weights of the centroid.
     split_hue_deg:
@@ -85,7 +95,7 @@ class DetectConfig:
 
     sat_min: float | None = None
     val_min: float | None = None
-    chroma_min: float = 0.15
+    chroma_min: float = 0.12
     floor_chroma: float = 0.08
     split_hue_deg: float = 16.0
     downscale: int = 2
@@ -352,6 +362,11 @@ def _gather(image: np.ndarray, regions: np.ndarray, width: int) -> tuple[np.ndar
     return mosaic, at
 
 
+#: A find-pass blob's bounding box needs this fraction of ``min_area_px``: the mask of a small disc
+#: in dim light covers its core only, and the refine pass measures its area by chroma anyway.
+_FIND_MIN_BOX = 0.25
+
+
 def find_candidates(
     image: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
 ) -> np.ndarray:
@@ -378,7 +393,7 @@ def find_candidates(
     # The hue split only ever removes pixels of the saturated-and-bright mask, and looks at a
     # pixel's 3x3 neighbourhood: it runs on the regions around that mask's components only.
     lo, hi = _contour_boxes(cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255)))
-    big = np.prod((hi - lo + 1) * s, axis=1) >= config.min_area_px  # a part is never larger
+    big = np.prod((hi - lo + 1) * s, axis=1) >= _FIND_MIN_BOX * config.min_area_px  # a part is never larger
     if not big.any():
         return np.empty((0, 2))
     regions = _disjoint_regions(lo[big], hi[big], hsv.shape[:2])
@@ -398,7 +413,7 @@ def find_candidates(
     max_side = config.patch_px - 2
     keep = (
         inside
-        & (box_area >= config.min_area_px)
+        & (box_area >= _FIND_MIN_BOX * config.min_area_px)
         & (size.max(axis=1) <= max_side)
     )
     centre = (lo[keep] + hi[keep]) / 2.0
