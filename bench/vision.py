@@ -1,23 +1,27 @@
 """Speed, memory and identity soak of the tracker on rendered 1024x768 frames.
 
-Run ``.venv/bin/python bench/vision.py`` (a few minutes). It prints, for 7 and 30 robots, the
-median milliseconds per frame of
+Run ``.venv/bin/python bench/vision.py`` (a few minutes). It prints, for 7 and 30 robots, on
+the reference rig (1024x768, 0.78 px/mm) and on the wide rig (1280x720, 0.45 px/mm,
+``vision.rig.wide_rig``), the median, 90th percentile and mean milliseconds of
 
-* ``copy``: copying the frame (the floor: no detector can be faster than touching it once);
+* ``copy``: copying one frame (the floor: no detector can be faster than touching it once);
 * ``naive``: the baseline, BGR->HSV then one ``inRange`` + ``connectedComponentsWithStats`` per
   colour (what a colour-per-pass detector does);
-* ``detect full``: :func:`vision.detect.detect` on the whole frame (find + refine);
+* ``detect full``: :func:`vision.detect.detect` on one whole frame (find + refine);
 * ``detect windows``: the same with target positions (the tracker's predicted discs);
-* ``tick full`` / ``tick windowed``: one two-camera :meth:`vision.tracker.Tracker.process` end
-  to end on moving robots, with whole-frame detection every tick, or windowed detection around
-  the predictions (a whole-frame pass every 10 ticks, whenever a robot is not found where it
-  was predicted, and whenever the per-tick coarse search finds a blob nothing explains);
+* ``re-acquisition search``: :func:`vision.detect.search_candidates` on both cameras' frames, the
+  coarse look for blobs nothing tracked explains that every windowed tick pays;
+* ``tick windowed`` / ``tick whole-frame`` / ``tick average``: one two-camera
+  :meth:`vision.tracker.Tracker.process` end to end on moving robots with the default
+  ``full_frame_every=10``, split into the ticks where both cameras measured windows around the
+  predictions and the ticks where a camera searched its whole frame (every 10 ticks, whenever a
+  robot is not found where it was predicted, and whenever the search finds a blob nothing
+  explains), and over all ticks (what a loop pays on average);
+* ``tick full every tick``: the same with whole-frame detection at every tick;
 
-for the reference rig (1024x768, 0.78 px/mm) and the wide rig (1280x720, 0.45 px/mm,
-``vision.rig.wide_rig``),
-
-with the ratio to the naive baseline measured in the same run. OpenCV runs on one thread
-(``cv2.setNumThreads(1)``). Options:
+with the median's ratio to the naive baseline measured in the same run. OpenCV runs on one
+thread (``cv2.setNumThreads(1)``). To compare with an older tree, run this script with that
+tree first on ``PYTHONPATH``. Options:
 
 ``--memory-ticks N``
     Run N two-camera ticks (robots driving a circle, one period of frames rendered once and
@@ -51,9 +55,11 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
+from calibration.camera import CameraModel  # noqa: E402
+
 from flocklab.scenes import random_walk  # noqa: E402
 from vision.degrade import Degradations  # noqa: E402
-from vision.detect import ColourTable, detect  # noqa: E402
+from vision.detect import ColourTable, detect, search_candidates  # noqa: E402
 from vision.frames import Frame  # noqa: E402
 from vision.markers import MarkerConfig, default_markers  # noqa: E402
 from vision.motion import circle_motion  # noqa: E402
@@ -62,15 +68,6 @@ from vision.rig import WIDE_TABLE_M, synthetic_rig, wide_rig  # noqa: E402
 from vision.tracker import Tracker, TrackerConfig  # noqa: E402
 
 CAMS = synthetic_rig()
-
-
-def median_ms(fn: Callable[[], object], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
 
 
 def naive(image: np.ndarray, markers: MarkerConfig) -> int:
@@ -90,8 +87,35 @@ def naive(image: np.ndarray, markers: MarkerConfig) -> int:
     return found
 
 
-def speed_table(repeat: int, ticks: int) -> None:
-    print(f"{'rig':<9} {'robots':>6} {'stage':<16} {'ms/frame':>9} {'x naive':>8}")
+def percentiles(ms: list[float]) -> tuple[float, float, float]:
+    """Median, 90th percentile and mean of ``ms`` (NaN when empty)."""
+    if not ms:
+        return float("nan"), float("nan"), float("nan")
+    return statistics.median(ms), float(np.percentile(ms, 90)), statistics.fmean(ms)
+
+
+def timed_ticks(
+    cams: tuple[CameraModel, ...], markers: MarkerConfig, config: TrackerConfig, frames: list[list[Frame]], rounds: int
+) -> tuple[list[float], list[float], int]:
+    """Milliseconds of the windowed and of the whole-frame ticks (a tick is whole-frame when any
+    camera searched its whole frame) over ``rounds`` passes of a fresh tracker over ``frames``;
+    and the whole-frame passes of one round."""
+    windowed, whole, passes = [], [], 0
+    for r in range(rounds):
+        t = Tracker(cams, markers, config)
+        for k, pair in enumerate(frames):
+            t0 = time.perf_counter()
+            t.process(pair)
+            ms = (time.perf_counter() - t0) * 1e3
+            full = [c.full_frame for c in t.last]
+            passes += sum(full) if r == 0 else 0
+            if k >= 2:  # the first ticks always search whole frames (no velocities yet)
+                (whole if any(full) else windowed).append(ms)
+    return windowed, whole, passes
+
+
+def speed_table(repeat: int, ticks: int, rounds: int) -> None:
+    print(f"{'rig':<9} {'robots':>6} {'stage':<22} {'median':>8} {'p90':>8} {'mean':>8} {'x naive':>8}  (ms)")
     rigs = (("1024x768", CAMS, (1.6, 1.0)), ("1280x720", wide_rig(), WIDE_TABLE_M))
     for (rig, cams, arena), n in itertools.product(rigs, (7, 30)):
         markers = default_markers(n)
@@ -110,26 +134,36 @@ def speed_table(repeat: int, ticks: int) -> None:
         vis = truth.visible
         targets = np.concatenate([truth.body_px[vis], truth.heading_px[vis]])
         targets = targets + rng.normal(0, 2.0, targets.shape)
-        base = median_ms(lambda: naive(image, markers), repeat)
-        rows = [
-            ("copy", median_ms(image.copy, repeat)),
-            ("naive", base),
-            ("detect full", median_ms(lambda: detect(image, table, full_cfg), repeat)),
-            ("detect windows", median_ms(lambda: detect(image, table, win_cfg, targets=targets), repeat)),
-        ]
-        for name, ms in rows:
-            print(f"{rig:<9} {n:>6} {name:<16} {ms:9.3f} {ms / base:8.3f}")
-        for label, every in (("tick full", 1), ("tick windowed", 10)):
-            tracker = Tracker(cams, markers, TrackerConfig(full_frame_every=every))
-            tick_ms, full_passes = [], 0
-            for pair in frames:
+        def row(name: str, ms: tuple[float, float, float], note: str = "") -> None:
+            med, p90, mean = ms
+            print(f"{rig:<9} {n:>6} {name:<22} {med:8.3f} {p90:8.3f} {mean:8.3f} {med / base:8.3f}  {note}")
+
+        def each(fn: Callable[[], object]) -> tuple[float, float, float]:
+            out = []
+            for _ in range(repeat):
                 t0 = time.perf_counter()
-                tracker.process(pair)
-                tick_ms.append((time.perf_counter() - t0) * 1e3)
-                full_passes += sum(c.full_frame for c in tracker.last)
-            tick = statistics.median(tick_ms[2:])
-            print(f"{rig:<9} {n:>6} {label:<16} {tick:9.3f} {tick / base:8.3f}   "
-                  f"(2 cameras; whole-frame passes {full_passes} of {2 * len(frames)} frames)")
+                fn()
+                out.append((time.perf_counter() - t0) * 1e3)
+            return percentiles(out)
+
+        naive_ms = each(lambda: naive(image, markers))
+        base = naive_ms[0]
+        row("copy", each(image.copy))
+        row("naive", naive_ms)
+        row("detect full", each(lambda: detect(image, table, full_cfg)))
+        row("detect windows", each(lambda: detect(image, table, win_cfg, targets=targets)))
+        # Re-acquisition every tick: the coarse search of both cameras' frames for blobs that
+        # nothing tracked explains (part of every windowed tick).
+        search = tracker.config.search_downscale
+        row("re-acquisition search", each(lambda: [search_candidates(f.image, table, full_cfg, search) for f in frames[1]]),
+            "(2 cameras)")
+        windowed, whole, passes = timed_ticks(cams, markers, TrackerConfig(full_frame_every=10), frames, rounds)
+        row("tick windowed", percentiles(windowed), "(2 cameras; ticks with windows only)")
+        row("tick whole-frame", percentiles(whole),
+            f"(2 cameras; periodic or fallback; {passes} whole-frame passes of {2 * len(frames)} frames)")
+        row("tick average", percentiles(windowed + whole), "(what a loop pays per tick)")
+        _, every, _ = timed_ticks(cams, markers, TrackerConfig(full_frame_every=1), frames, rounds)
+        row("tick full every tick", percentiles(every), "(2 cameras; full_frame_every=1)")
 
 
 def memory_run(n_ticks: int, n_robots: int) -> None:
@@ -191,7 +225,8 @@ def soak(n_ticks: int, n_robots: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--repeat", type=int, default=30, help="timing repetitions per stage (default: 30)")
-    parser.add_argument("--ticks", type=int, default=40, help="two-camera ticks timed per fleet (default: 40)")
+    parser.add_argument("--ticks", type=int, default=40, help="two-camera ticks rendered per fleet (default: 40)")
+    parser.add_argument("--rounds", type=int, default=3, help="passes of the tracker over those ticks (default: 3)")
     parser.add_argument("--memory-ticks", type=int, default=0, metavar="N",
                         help="also run N ticks under tracemalloc (the issue's figure: 10000)")
     parser.add_argument("--soak", type=int, default=0, metavar="N", help="also render and track N ticks, counting swaps")
@@ -200,7 +235,7 @@ def main() -> None:
     args = parser.parse_args()
     cv2.setNumThreads(1)
     if not args.no_speed:
-        speed_table(args.repeat, args.ticks)
+        speed_table(args.repeat, args.ticks, args.rounds)
     if args.memory_ticks:
         memory_run(args.memory_ticks, args.robots)
     if args.soak:
