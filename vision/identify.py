@@ -41,7 +41,9 @@ class IdentifyConfig:
     fill_range:
         Range of a blob's area over that of the ellipse with its second moments (1 for a disc).
     area_range:
-        Range of a blob's area over the expected area of the disc it would be.
+        Range of a blob's area over the expected area of the disc it would be (the upper bound
+        for body discs: a heading disc's area is bounded by its being nearer the heading disc's
+        than the body disc's, since a small disc blurred into its top measures larger).
     distance_tolerance:
         Largest relative deviation of a pair's centre distance from the expected distance.
     """
