@@ -207,7 +207,14 @@ def _balanced(image: np.ndarray, gains: np.ndarray | None) -> np.ndarray:
     return cv2.LUT(image, lut) if matrix is None else cv2.transform(image, matrix)
 
 
-def colour_mask(hsv: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
+def _chroma(hsv: np.ndarray) -> np.ndarray:
+    """``(H, W) uint8`` chroma (saturation times value over 255) of an 8-bit HSV image."""
+    return cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
+
+
+def colour_mask(
+    hsv: np.ndarray, table: ColourTable, config: DetectConfig, *, chroma8: np.ndarray | None = None
+) -> np.ndarray:
     """``(H, W) uint8`` mask (255 = marker coloured) of an 8-bit HSV image (see step 0 above).
 
     Parameters
@@ -216,9 +223,11 @@ def colour_mask(hsv: np.ndarray, table: ColourTable, config: DetectConfig) -> np
         ``(H, W, 3)`` uint8 HSV (OpenCV's: hue 0..180).
     table, config:
         The colour classes and the detection settings (lowest saturation and value).
+    chroma8:
+        The chroma of ``hsv`` (saturation times value over 255) when the caller has it already.
     """
     mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
-    chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
+    chroma = _chroma(hsv) if chroma8 is None else chroma8
     mask = cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE))
     unmasked = cv2.bitwise_not(mask)
     hue = cv2.extractChannel(hsv, 0)
@@ -472,7 +481,8 @@ def refine(
         patches[:, i] = image[y : y + p, x : x + p]
     mosaic = patches.reshape(p, k * p, 3)
     hsv = cv2.cvtColor(_balanced(mosaic, gains), cv2.COLOR_BGR2HSV)
-    mask = colour_mask(hsv, table, config)
+    chroma8 = _chroma(hsv)
+    mask = colour_mask(hsv, table, config, chroma8=chroma8)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
     # 16-bit labels (cheaper to compare) when there cannot be 65 535 components: at most one
     # per 2x2 pixels with 8-connectivity.
@@ -494,13 +504,20 @@ def refine(
     rows = _clamp(np.rint(tv).astype(np.int64), 0, p - 1)
     cols = _clamp(np.rint(tu).astype(np.int64), 0, p - 1)
     chosen = lab3[rows, ar, cols].astype(np.int64)
-    miss = np.flatnonzero(border[chosen])
+    # A fragment of a few pixels (the hue split leaves some at a disc's rim) is never what a
+    # target points at: its patch looks further, like a target on the background.
+    under = (lab3 == chosen.astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
+    pixels = cv2.reduce(under, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).sum(axis=1)
+    fragment = config.min_area_px / 4
+    miss = np.flatnonzero(border[chosen] | (pixels < fragment))
     if miss.size:
         grid = np.arange(p, dtype=np.float32)
         dx2 = np.square(grid[None, :] - tu[miss, None].astype(np.float32))
         dy2 = np.square(grid[None, :] - tv[miss, None].astype(np.float32))
         sub = lab3[:, miss, :]
-        d2 = np.where(border[sub], np.inf, dy2.T[:, :, None] + dx2[None, :, :]).transpose(1, 0, 2).reshape(miss.size, -1)
+        # (Components never cross patches: the sizes within these patches are their sizes.)
+        skip = border | (np.bincount(sub.ravel(), minlength=n) < fragment)
+        d2 = np.where(skip[sub], np.inf, dy2.T[:, :, None] + dx2[None, :, :]).transpose(1, 0, 2).reshape(miss.size, -1)
         nearest = np.argmin(d2, axis=1)
         r, c = np.divmod(nearest, p)
         hit = np.isfinite(d2[np.arange(miss.size), nearest])
@@ -511,7 +528,6 @@ def refine(
     none = np.iinfo(labels.dtype).max  # the label of no component
     own8 = (lab3 == np.where(found, chosen, none).astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
     grown8 = cv2.dilate(own8, _KERNEL_3X3)
-    chroma8 = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
     floor8 = int(round(config.floor_chroma * 255))
     wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8, dtype=cv2.CV_32F)  # (row, patch x column)
     # Sums over each patch's rows and columns, then the moments from them. The weights are

@@ -10,12 +10,13 @@ down to a 1 px gap) every ``full_frame_every`` ticks, whenever nothing is tracke
 has no velocity estimate yet (just born); in between only patches around the predicted disc
 positions of the tracked robots are examined. A camera falls back to its whole frame at once when
 a robot it saw at the previous tick is not found where it was predicted, or when a cheap search
-of the frame downscaled ``search_downscale`` times (:func:`vision.detect.search_candidates`) finds
-a marker-coloured blob that nothing explains: not near a tracked robot's predicted discs, nor
-where the camera's last whole-frame pass found clutter (blobs in no marker: a cup, a loose disc).
-A robot lost or new is therefore found again at the first tick it is visible. A camera that delivers no frame,
-or only a stale one, is reported ``uncovered``: the other goes on, and the robots only it saw
-coast and are reported lost after the configured time.
+of one pixel in every ``search_downscale`` x ``search_downscale`` block
+(:func:`vision.detect.search_candidates`) finds a marker-coloured blob that nothing explains: not
+near a tracked robot's predicted discs, nor where the camera's last whole-frame pass found
+clutter (blobs in no marker: a cup, a loose disc). A robot lost or new is therefore found again
+at the first tick it is visible. A camera that delivers no frame, or only a stale one, is
+reported ``uncovered``: the other goes on, and the robots only it saw coast and are reported
+lost after the configured time.
 
 Frames: world (metres, radians), image (pixels, OpenCV's convention); times are seconds on the
 run clock, mid-exposure.
@@ -64,7 +65,7 @@ class TrackerConfig:
     window_margin_px:
         Extra room (pixels) around a predicted disc in the windowed detection.
     search_downscale:
-        Downscaling factor of the per-tick search for unexplained blobs (integer >= 1).
+        Sampling step (pixels) of the per-tick search for unexplained blobs (integer >= 1).
     white_balance_every:
         Re-estimate each camera's white balance (:func:`calibration.white_balance.neutral_gains`)
         every this many ticks (and at its first frame); the colours are judged after it.
