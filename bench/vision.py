@@ -32,6 +32,9 @@ tree first on ``PYTHONPATH``. Options:
     from its own true position), robots seen by a camera but not reported, and the pose errors.
 ``--robots N``, ``--no-speed``
     Fleet of the memory run and the soak; skip the speed table.
+``--cpu``, ``--rounds N``, ``--ticks N``, ``--repeat N``
+    Time the speed table in this thread's CPU time (for a loaded machine); passes of the tracker
+    over the rendered ticks; ticks rendered per fleet; repetitions of the single-frame stages.
 
 The issue's long runs: ``bench/vision.py --no-speed --memory-ticks 10000 --soak 10000 --robots 30``
 (about 25 minutes on an idle 2-core machine).
@@ -68,6 +71,9 @@ from vision.rig import WIDE_TABLE_M, synthetic_rig, wide_rig  # noqa: E402
 from vision.tracker import Tracker, TrackerConfig  # noqa: E402
 
 CAMS = synthetic_rig()
+#: The clock of the speed table: wall time, or with ``--cpu`` this thread's CPU time (steadier on
+#: a loaded machine: it leaves out the time other processes hold the cores).
+CLOCK: list[Callable[[], float]] = [time.perf_counter]
 
 
 def naive(image: np.ndarray, markers: MarkerConfig) -> int:
@@ -104,9 +110,9 @@ def timed_ticks(
     for r in range(rounds):
         t = Tracker(cams, markers, config)
         for k, pair in enumerate(frames):
-            t0 = time.perf_counter()
+            t0 = CLOCK[0]()
             t.process(pair)
-            ms = (time.perf_counter() - t0) * 1e3
+            ms = (CLOCK[0]() - t0) * 1e3
             full = [c.full_frame for c in t.last]
             passes += sum(full) if r == 0 else 0
             if k >= 2:  # the first ticks always search whole frames (no velocities yet)
@@ -141,9 +147,9 @@ def speed_table(repeat: int, ticks: int, rounds: int) -> None:
         def each(fn: Callable[[], object]) -> tuple[float, float, float]:
             out = []
             for _ in range(repeat):
-                t0 = time.perf_counter()
+                t0 = CLOCK[0]()
                 fn()
-                out.append((time.perf_counter() - t0) * 1e3)
+                out.append((CLOCK[0]() - t0) * 1e3)
             return percentiles(out)
 
         naive_ms = each(lambda: naive(image, markers))
@@ -232,8 +238,11 @@ def main() -> None:
     parser.add_argument("--soak", type=int, default=0, metavar="N", help="also render and track N ticks, counting swaps")
     parser.add_argument("--robots", type=int, default=30, help="robots of the memory run and the soak (default: 30)")
     parser.add_argument("--no-speed", action="store_true", help="skip the speed table (long runs only)")
+    parser.add_argument("--cpu", action="store_true", help="time the speed table in thread CPU time, not wall time")
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    if args.cpu:
+        CLOCK[0] = time.thread_time
     if not args.no_speed:
         speed_table(args.repeat, args.ticks, args.rounds)
     if args.memory_ticks:
