@@ -8,17 +8,26 @@ results.
 The cost does not grow with the number of colours: there is one "any marker colour" mask, not one
 pass per colour.
 
+White balance: every function takes optional ``gains`` (b, g, r), applied to the pixels before
+they are converted to HSV (:mod:`calibration.white_balance`; the tracker estimates them from the
+robots' neutral tops), so a drifting camera white balance moves no hue.
+
 0. **Mask** (:func:`colour_mask`): a pixel is "marker coloured" when it is saturated and bright
-   enough to be any marker colour (the lowest thresholds of the colour classes, one ``inRange``).
-   A pixel whose 3x3 neighbourhood of marker-coloured pixels spans more than ``split_hue_deg`` of
+   enough to be any marker colour (the lowest thresholds of the colour classes, one ``inRange``)
+   and its chroma (HSV saturation times value: max - min of BGR) reaches ``chroma_min``: on a dark
+   top the saturation of a grey pixel is mostly noise, its chroma is not. A pixel whose 3x3 neighbourhood of marker-coloured pixels spans more than ``split_hue_deg`` of
    hue is dropped: the two discs of a marker differ in colour (the default classes by 60
    degrees), so they stay apart however narrow the gap between them is and whatever the top under
    them (a dark top mixed into a disc's edge keeps its hue), while a disc whose hue is shifted by
    a tint or blurred into its neighbour stays whole.
 1. **Find** (skipped when the caller gives target positions, e.g. the tracker's predictions): the
    frame downscaled ``downscale`` times (area averaging; 1, full resolution, keeps a 1 px gap
-   between the discs), converted to HSV once, masked, one ``findContours``; bounding boxes of all
-   contours at once (``reduceat``). Blobs touching the image border are dropped (a disc cut by the
+   between the discs), converted to HSV once, thresholded (saturated and bright enough); the
+   hue split of step 0 then runs only on the regions around that threshold's components
+   (merged until disjoint, gathered into one mosaic), which gives the mask of the whole frame
+   at a fraction of its cost; one ``findContours`` (outer boundaries, also those inside another
+   blob's holes: a disc on a robot's top amid a saturated floor); bounding boxes of all contours at once
+   (``reduceat``). Blobs touching the image border are dropped (a disc cut by the
    border has a biased centroid). :func:`search_candidates` is a cheaper, coarser look (any blob
    of marker colour on a frame downscaled several times) for blobs nothing explains.
 2. **Refine**: a ``patch_px`` square of the full-resolution frame around each candidate is
@@ -33,7 +42,8 @@ pass per colour.
    patches at once (numpy reductions), no per-blob Python loop.
 3. **Classify** each blob by the mean hue (on the circle), saturation and value of its pixels in
    a 5x5 window at its centroid, against the colour classes (nearest hue centre within its
-   tolerance).
+   tolerance; saturation and value at least 0.6 times the class's minima, since a small disc
+   blurred into its neutral top keeps its hue but not its saturation).
 
 Shape figures for the identification stage: ``roundness`` (square root of the ratio of the
 blob's second-moment eigenvalues: 1 for a disc seen head-on) and ``fill`` (the weighted area over
@@ -43,14 +53,15 @@ ring or a ragged blob).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from calibration.colours import ColourClass
+from calibration.white_balance import gains_lut
 from vision.errors import VisionError
 
 
@@ -65,6 +76,10 @@ class DetectConfig:
         (the default) takes the lowest thresholds of the colour classes, the saturation's times
         0.6 (a small disc blurred into a light top loses saturation at its edges, and a blob is
         classified by its centre against the classes' own thresholds anyway).
+    chroma_min:
+        Chroma (max - min of BGR, 0..1 of 255) a pixel needs to count as "some marker colour"
+        (after the white balance): above the sensor noise of a dark top, below a disc's
+        blurred edge.
     floor_chroma:
         Chroma (0..1 of 255) of the floor, subtracted from the weights of the centroid.
     split_hue_deg:
@@ -80,6 +95,7 @@ class DetectConfig:
 
     sat_min: float | None = None
     val_min: float | None = None
+    chroma_min: float = 0.12
     floor_chroma: float = 0.08
     split_hue_deg: float = 16.0
     downscale: int = 2
@@ -88,9 +104,9 @@ class DetectConfig:
     max_area_px: float = 4000.0
 
     def __post_init__(self) -> None:
-        for name in ("sat_min", "val_min", "floor_chroma"):
+        for name in ("sat_min", "val_min", "chroma_min", "floor_chroma"):
             value = getattr(self, name)
-            if value is None and name != "floor_chroma":
+            if value is None and name in ("sat_min", "val_min"):
                 continue
             if not 0 <= value < 1:
                 raise VisionError(f"detect config: {name} must lie in [0, 1), got {value!r}")
@@ -178,7 +194,38 @@ def _any_colour_low(config: DetectConfig, table: ColourTable) -> tuple[int, int,
     return (0, int(np.ceil(sat * 255)), int(np.ceil(val * 255)))
 
 
-def colour_mask(hsv: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
+#: Every 8-bit level at many offsets (a vector loop's body and its tail), in each channel.
+_LEVELS = (np.arange(256 * 17 + 7) % 256).astype(np.uint8)[None, :, None].repeat(3, axis=2)
+
+
+@functools.lru_cache(maxsize=16)
+def _gain_op(gains: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray | None]:
+    """The lookup table of white-balance ``gains``, and their diagonal matrix for ``cv2.transform``.
+
+    ``cv2.transform`` costs a third of a three-channel ``cv2.LUT``, but rounds a level now and
+    then the other way: the matrix is given only when it maps every level to the same bytes.
+    """
+    lut = gains_lut(np.array(gains))
+    matrix = np.diag(gains)
+    return lut, matrix if np.array_equal(cv2.transform(_LEVELS, matrix), cv2.LUT(_LEVELS, lut)) else None
+
+
+def _balanced(image: np.ndarray, gains: np.ndarray | None) -> np.ndarray:
+    """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None)."""
+    if gains is None:
+        return image
+    lut, matrix = _gain_op(tuple(float(g) for g in np.asarray(gains).reshape(3)))
+    return cv2.LUT(image, lut) if matrix is None else cv2.transform(image, matrix)
+
+
+def _chroma(hsv: np.ndarray) -> np.ndarray:
+    """``(H, W) uint8`` chroma (saturation times value over 255) of an 8-bit HSV image."""
+    return cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
+
+
+def colour_mask(
+    hsv: np.ndarray, table: ColourTable, config: DetectConfig, *, chroma8: np.ndarray | None = None
+) -> np.ndarray:
     """``(H, W) uint8`` mask (255 = marker coloured) of an 8-bit HSV image (see step 0 above).
 
     Parameters
@@ -187,8 +234,12 @@ def colour_mask(hsv: np.ndarray, table: ColourTable, config: DetectConfig) -> np
         ``(H, W, 3)`` uint8 HSV (OpenCV's: hue 0..180).
     table, config:
         The colour classes and the detection settings (lowest saturation and value).
+    chroma8:
+        The chroma of ``hsv`` (saturation times value over 255) when the caller has it already.
     """
     mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
+    chroma = _chroma(hsv) if chroma8 is None else chroma8
+    mask = cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE))
     unmasked = cv2.bitwise_not(mask)
     hue = cv2.extractChannel(hsv, 0)
     spread = None
@@ -222,11 +273,15 @@ class ColourTable:
         self.sat_max = np.array([c.sat_max for c in cls], dtype=np.float64)
         self.val_max = np.array([c.val_max for c in cls], dtype=np.float64)
 
-    def classify(self, hue_deg: np.ndarray, sat: np.ndarray, val: np.ndarray) -> np.ndarray:
+    def classify(
+        self, hue_deg: np.ndarray, sat: np.ndarray, val: np.ndarray, *, blend: float = 1.0
+    ) -> np.ndarray:
         """``(N,) int64`` class index of each (hue degrees, saturation 0..1, value 0..1); -1 for none.
 
         The nearest hue centre among the classes whose tolerance, saturation and value ranges
-        accept the blob.
+        accept the blob; ``blend`` (0..1) scales the lower saturation and value bounds down, for
+        blobs measured as a blend of a disc and the neutral top around it (the same hue, less
+        saturated).
         """
         hue_deg = np.asarray(hue_deg, dtype=np.float64).reshape(-1)
         if hue_deg.size == 0:
@@ -234,9 +289,9 @@ class ColourTable:
         d = np.abs((hue_deg[:, None] - self.hue[None, :] + 180.0) % 360.0 - 180.0)
         ok = (
             (d <= self.tol[None, :])
-            & (sat[:, None] >= self.sat_min[None, :])
+            & (sat[:, None] >= blend * self.sat_min[None, :])
             & (sat[:, None] <= self.sat_max[None, :])
-            & (val[:, None] >= self.val_min[None, :])
+            & (val[:, None] >= blend * self.val_min[None, :])
             & (val[:, None] <= self.val_max[None, :])
         )
         d = np.where(ok, d, np.inf)
@@ -244,7 +299,86 @@ class ColourTable:
         return np.where(ok.any(axis=1), best, -1).astype(np.int64)
 
 
-def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig) -> np.ndarray:
+def _contour_boxes(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding boxes of the outer contours of ``mask``: ``(lo, hi)``, ``(K, 2)`` inclusive (x, y) corners.
+
+    Outer contours at every level: a blob inside another blob's hole (a disc on a robot's top, the
+    top a hole in a saturated floor's blob, a wooden table) has its own box.
+    """
+    contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if contours:
+        contours = [c for c, parent in zip(contours, hierarchy[0, :, 3], strict=True) if parent < 0]
+    if not contours:
+        return np.empty((0, 2), np.int64), np.empty((0, 2), np.int64)
+    lengths = np.fromiter((len(c) for c in contours), dtype=np.int64, count=len(contours))
+    points = np.concatenate(contours).reshape(-1, 2)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    return np.minimum.reduceat(points, starts, axis=0), np.maximum.reduceat(points, starts, axis=0)
+
+
+def _disjoint_regions(lo: np.ndarray, hi: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``(R, 4)`` disjoint boxes ``(x0, y0, x1, y1)`` (end exclusive) covering the given boxes with a 1 px rim.
+
+    Boxes whose rims overlap are merged until none do, so every 8-connected component of the
+    mask the boxes came from lies whole inside one region, with its 3x3 neighbourhood.
+    """
+    h, w = shape
+    box = np.column_stack([np.maximum(lo - 1, 0), np.minimum(hi + 2, [w, h])])
+    while box.shape[0] > 1:
+        over = (
+            (box[:, None, 0] < box[None, :, 2]) & (box[None, :, 0] < box[:, None, 2])
+            & (box[:, None, 1] < box[None, :, 3]) & (box[None, :, 1] < box[:, None, 3])
+        )
+        if np.count_nonzero(over) == box.shape[0]:
+            break
+        # Each box takes the smallest index of the boxes it overlaps; groups merge as the loop repeats.
+        group = np.argmax(over, axis=1)
+        order = np.argsort(group, kind="stable")
+        g = group[order]
+        starts = np.flatnonzero(np.concatenate([[True], g[1:] != g[:-1]]))
+        merged = box[order]
+        box = np.column_stack([
+            np.minimum.reduceat(merged[:, :2], starts, axis=0),
+            np.maximum.reduceat(merged[:, 2:], starts, axis=0),
+        ])
+    return box
+
+
+def _gather(image: np.ndarray, regions: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``regions`` of ``image`` packed on shelves into one zero-filled mosaic.
+
+    Regions are kept one zero pixel apart (a zero pixel is no marker colour, so the mosaic's
+    mask in each region equals the frame's). Returns the mosaic and ``(R, 2)`` the (x, y) of each
+    region's top-left corner in it.
+    """
+    sizes = regions[:, 2:] - regions[:, :2]
+    order = np.argsort(-sizes[:, 1], kind="stable")
+    at = np.zeros((regions.shape[0], 2), np.int64)
+    x = y = shelf = 0
+    for r in order.tolist():
+        rw, rh = int(sizes[r, 0]), int(sizes[r, 1])
+        if x and x + rw > width:
+            x, y = 0, y + shelf + 1
+            shelf = 0
+        at[r] = (x, y)
+        x += rw + 1
+        shelf = max(shelf, rh)
+    mosaic = np.zeros((y + shelf, max(width, int(sizes[:, 0].max())), image.shape[2]), image.dtype)
+    for r in order.tolist():
+        x0, y0, x1, y1 = regions[r].tolist()
+        mx, my = at[r].tolist()
+        mosaic[my : my + y1 - y0, mx : mx + x1 - x0] = image[y0:y1, x0:x1]
+    return mosaic, at
+
+
+#: A find-pass blob's bounding box needs this fraction of ``min_area_px``: the mask of a small disc
+#: in dim light covers its core only, and the refine pass measures its area by chroma anyway.
+_FIND_MIN_BOX = 0.25
+
+
+def find_candidates(
+    image: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
+) -> np.ndarray:
     """Positions of the "any marker colour" blobs of a frame (the find pass).
 
     Parameters
@@ -264,24 +398,31 @@ def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig)
     s = config.downscale
     h, w = image.shape[:2]
     small = image if s == 1 else cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
-    hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
-    mask = colour_mask(hsv, table, config)
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    if not contours:
+    hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
+    # The hue split only ever removes pixels of the saturated-and-bright mask, and looks at a
+    # pixel's 3x3 neighbourhood: it runs on the regions around that mask's components only.
+    lo, hi = _contour_boxes(cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255)))
+    big = np.prod((hi - lo + 1) * s, axis=1) >= _FIND_MIN_BOX * config.min_area_px  # a part is never larger
+    if not big.any():
         return np.empty((0, 2))
-    lengths = np.fromiter((len(c) for c in contours), dtype=np.int64, count=len(contours))
-    points = np.concatenate(contours).reshape(-1, 2)
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    lo = np.minimum.reduceat(points, starts, axis=0)
-    hi = np.maximum.reduceat(points, starts, axis=0)
+    regions = _disjoint_regions(lo[big], hi[big], hsv.shape[:2])
+    mosaic, at = _gather(hsv, regions, hsv.shape[1])
+    lo, hi = _contour_boxes(colour_mask(mosaic, table, config))
+    if lo.shape[0] == 0:
+        return np.empty((0, 2))
+    # Back to the frame: the region each box lies in (regions are disjoint in the mosaic).
+    size_r = regions[:, 2:] - regions[:, :2]
+    within = np.all((lo[:, None, :] >= at[None, :, :]) & (lo[:, None, :] < at[None, :, :] + size_r[None, :, :]), axis=2)
+    shift = (regions[:, :2] - at)[np.argmax(within, axis=1)]
+    lo, hi = lo + shift, hi + shift
     size = (hi - lo + 1) * s
-    sh, sw = mask.shape
+    sh, sw = hsv.shape[:2]
     inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
     box_area = size[:, 0] * size[:, 1]
     max_side = config.patch_px - 2
     keep = (
         inside
-        & (box_area >= config.min_area_px)
+        & (box_area >= _FIND_MIN_BOX * config.min_area_px)
         & (size.max(axis=1) <= max_side)
     )
     centre = (lo[keep] + hi[keep]) / 2.0
@@ -289,34 +430,44 @@ def find_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig)
     return centre * s + (s - 1) / 2.0
 
 
-def search_candidates(image: np.ndarray, table: ColourTable, config: DetectConfig, downscale: int) -> np.ndarray:
+#: Fewest pixels in the bounding box of a blob of the coarse search.
+_SEARCH_MIN_AREA = 2
+
+
+def search_candidates(
+    image: np.ndarray, table: ColourTable, config: DetectConfig, downscale: int, gains: np.ndarray | None = None
+) -> np.ndarray:
     """Centres (full-resolution pixels) of the marker-coloured blobs of a coarsely downscaled frame.
 
     A cheap look over the whole frame for blobs that nothing tracked explains (a robot lost or
-    new): the frame area-averaged ``downscale`` times, converted to HSV and thresholded at the
-    lowest saturation and value of the colour classes, ``connectedComponentsWithStats``. Blobs
-    touching the border of the downscaled frame are dropped. Merged discs and imprecise centres do
-    not matter here: a blob only says where to look closer.
+    new): one pixel of every ``downscale`` x ``downscale`` block (the one at or after its centre:
+    ``cv2.INTER_NEAREST_EXACT``, which reads only every ``downscale``-th row of the frame),
+    white-balanced, converted to HSV, thresholded as the mask of step 0 is before its hue split,
+    one ``findContours``. Blobs of a single pixel (noise more often than a disc) and blobs
+    touching the border of the downscaled frame are dropped. Merged discs and imprecise centres
+    do not matter here: a blob only says where to look closer.
 
     Returns
     -------
-    ``(K, 2)`` centroids of the blobs, full-resolution pixels.
+    ``(K, 2)`` centres of the blobs' bounding boxes, full-resolution pixels.
     """
     s = int(downscale)
     h, w = image.shape[:2]
-    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
-    hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_NEAREST_EXACT)
+    hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
     mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
-    n, _, stats, centroids = cv2.connectedComponentsWithStats(mask, None, None, None, 8, cv2.CV_32S)
-    if n <= 1:
-        return np.empty((0, 2))
-    x, y, bw, bh = (stats[1:, i] for i in range(4))
+    chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
+    mask = cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE))
+    lo, hi = _contour_boxes(mask)
     sh, sw = mask.shape
-    inside = (x > 0) & (y > 0) & (x + bw < sw) & (y + bh < sh)
-    return centroids[1:][inside] * s + (s - 1) / 2.0
+    inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
+    keep = inside & (np.prod(hi - lo + 1, axis=1) >= _SEARCH_MIN_AREA)
+    return (lo[keep] + hi[keep]) / 2.0 * s + s // 2  # pixel i of the small frame is s i + s // 2
 
 
-def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig) -> Blobs:
+def refine(
+    image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
+) -> Blobs:
     """Sub-pixel blobs at target positions (the refine and classify passes).
 
     Parameters
@@ -346,12 +497,19 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     oy = _clamp(np.rint(targets[:, 1]).astype(np.int64) - p // 2, 0, h - p)
     k = targets.shape[0]
     # The patches side by side in one wide mosaic (OpenCV's cost is per row: keep rows long).
-    windows = sliding_window_view(image, (p, p), axis=(0, 1))
-    mosaic = np.ascontiguousarray(windows[oy, ox].transpose(2, 0, 3, 1)).reshape(p, k * p, 3)
-    hsv = cv2.cvtColor(mosaic, cv2.COLOR_BGR2HSV)
-    mask = colour_mask(hsv, table, config)
+    # One slice copy per patch costs less than any strided gather of them all.
+    patches = np.empty((p, k, p, 3), np.uint8)
+    for i, (x, y) in enumerate(zip(ox.tolist(), oy.tolist(), strict=True)):
+        patches[:, i] = image[y : y + p, x : x + p]
+    mosaic = patches.reshape(p, k * p, 3)
+    hsv = cv2.cvtColor(_balanced(mosaic, gains), cv2.COLOR_BGR2HSV)
+    chroma8 = _chroma(hsv)
+    mask = colour_mask(hsv, table, config, chroma8=chroma8)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
-    n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_32S)
+    # 16-bit labels (cheaper to compare) when there cannot be 65 535 components: at most one
+    # per 2x2 pixels with 8-connectivity.
+    few = (p + 1) * (k * p + 1) // 4 < 65535
+    n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_16U if few else cv2.CV_32S)
     if n <= 1:
         return Blobs(colour_names=table.names)
     lab3 = labels.reshape(p, k, p)  # (row, patch, column) view of the wide mosaic
@@ -368,13 +526,20 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     rows = _clamp(np.rint(tv).astype(np.int64), 0, p - 1)
     cols = _clamp(np.rint(tu).astype(np.int64), 0, p - 1)
     chosen = lab3[rows, ar, cols].astype(np.int64)
-    miss = np.flatnonzero(border[chosen])
+    # A fragment of a few pixels (the hue split leaves some at a disc's rim) is never what a
+    # target points at: its patch looks further, like a target on the background.
+    under = (lab3 == chosen.astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
+    pixels = cv2.reduce(under, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).sum(axis=1)
+    fragment = config.min_area_px / 4
+    miss = np.flatnonzero(border[chosen] | (pixels < fragment))
     if miss.size:
         grid = np.arange(p, dtype=np.float32)
         dx2 = np.square(grid[None, :] - tu[miss, None].astype(np.float32))
         dy2 = np.square(grid[None, :] - tv[miss, None].astype(np.float32))
         sub = lab3[:, miss, :]
-        d2 = np.where(border[sub], np.inf, dy2.T[:, :, None] + dx2[None, :, :]).transpose(1, 0, 2).reshape(miss.size, -1)
+        # (Components never cross patches: the sizes within these patches are their sizes.)
+        skip = border | (np.bincount(sub.ravel(), minlength=n) < fragment)
+        d2 = np.where(skip[sub], np.inf, dy2.T[:, :, None] + dx2[None, :, :]).transpose(1, 0, 2).reshape(miss.size, -1)
         nearest = np.argmin(d2, axis=1)
         r, c = np.divmod(nearest, p)
         hit = np.isfinite(d2[np.arange(miss.size), nearest])
@@ -382,24 +547,23 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     found = chosen > 0
 
     # Moments of each chosen component, weighted by chroma within its mask dilated by one pixel.
-    own = lab3 == chosen[None, :, None]
-    own8 = own.view(np.uint8).reshape(p, k * p)
+    none = np.iinfo(labels.dtype).max  # the label of no component
+    own8 = (lab3 == np.where(found, chosen, none).astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
     grown8 = cv2.dilate(own8, _KERNEL_3X3)
-    hue8, sat8, val8 = cv2.split(hsv)
-    chroma8 = cv2.multiply(sat8, val8, scale=1.0 / 255.0)
     floor8 = int(round(config.floor_chroma * 255))
-    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8).astype(np.float32).reshape(p, k, p)
-    # Sums over each patch's rows and columns (float32 is exact enough here: a relative 1e-7 of
-    # a centroid is 1e-5 px), then the moments from them.
+    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8, dtype=cv2.CV_32F)  # (row, patch x column)
+    # Sums over each patch's rows and columns, then the moments from them. The weights are
+    # integers, so every sum is exact whatever its order (float32 up to 2^24, then float64).
     grid32 = np.arange(p, dtype=np.float32)
-    col_w = wgt.sum(axis=0).astype(np.float64)  # (patch, column)
-    row_w = wgt.sum(axis=2).T.astype(np.float64)  # (patch, row)
+    col_w = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # (patch, column)
+    row_w = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(p, k).T  # (patch, row)
+    col_wy = cv2.reduce(wgt * grid32[:, None], 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # sum of w y
     sw = col_w.sum(axis=1)
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it
     # (a dark top lets blends of disc and top pass, a light one does not).
-    box = cv2.blur(wgt.reshape(p, k * p), (3, 3)).reshape(p, k, p)
-    peak = np.where(own, box, 0.0).max(axis=2).max(axis=0).astype(np.float64)
+    box = cv2.multiply(cv2.blur(wgt, (3, 3)), own8, dtype=cv2.CV_32F)
+    peak = cv2.reduce(box, 0, cv2.REDUCE_MAX).reshape(k, p).max(axis=1).astype(np.float64)
     area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
     ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
     sw = np.where(ok, sw, 1.0)
@@ -410,8 +574,7 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     my = (row_w * grid).sum(axis=1) / sw
     cxx = np.maximum((col_w * grid2).sum(axis=1) / sw - mx * mx, 0.0)
     cyy = np.maximum((row_w * grid2).sum(axis=1) / sw - my * my, 0.0)
-    row_wx = (wgt * grid32).sum(axis=2).astype(np.float64)  # (row, patch): sum of w x per row
-    cxy = (row_wx * grid[:, None]).sum(axis=0) / sw - mx * my
+    cxy = (col_wy * grid).sum(axis=1) / sw - mx * my
     # Colour: mean hue, saturation and value of the blob's pixels in a 5x5 window at its centroid
     # (hue as the mean difference to the window's first blob pixel, wrapped to half a turn).
     wr = _clamp(np.rint(my).astype(np.int64), 2, p - 3)[:, None] + _OFF5[None, :, 0]
@@ -419,19 +582,20 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     col_idx = ar[:, None] * p + wc
     inside = own8[wr, col_idx].astype(bool)
     n_in = np.maximum(inside.sum(axis=1), 1)
-    hue_w = hue8[wr, col_idx].astype(np.int16)
+    hsv_w = hsv[wr, col_idx]  # (patch, window pixel, channel)
+    hue_w = hsv_w[:, :, 0].astype(np.int16)
     ref_hue = hue_w[ar, np.argmax(inside, axis=1)]
     dh = (hue_w - ref_hue[:, None] + 90) % 180 - 90
     mean_dh = np.where(inside, dh, 0).sum(axis=1) / n_in
-    sat = np.where(inside, sat8[wr, col_idx], 0).sum(axis=1) / (255.0 * n_in)
-    val = np.where(inside, val8[wr, col_idx], 0).sum(axis=1) / (255.0 * n_in)
+    sat = np.where(inside, hsv_w[:, :, 1], 0).sum(axis=1) / (255.0 * n_in)
+    val = np.where(inside, hsv_w[:, :, 2], 0).sum(axis=1) / (255.0 * n_in)
     uv = np.column_stack([mx + ox, my + oy])
     # One blob seen from two targets: keep one copy.
     keep = ok.copy()
     if k > 1:
-        d = np.hypot(uv[:, None, 0] - uv[None, :, 0], uv[:, None, 1] - uv[None, :, 1])
-        dup = (d < 1.0) & ok[:, None] & ok[None, :]
-        keep &= ~np.triu(dup, k=1).any(axis=0)
+        d2 = np.square(uv[:, None, 0] - uv[None, :, 0]) + np.square(uv[:, None, 1] - uv[None, :, 1])
+        dup = (d2 < 1.0) & ok[:, None] & ok[None, :] & (ar[:, None] < ar[None, :])  # j copies an earlier i
+        keep &= ~dup.any(axis=0)
     uv, area = uv[keep], area[keep]
     cxx, cyy, cxy = cxx[keep], cyy[keep], cxy[keep]
     hue = (2.0 * (ref_hue[keep] + mean_dh[keep])) % 360.0
@@ -442,7 +606,7 @@ def refine(image: np.ndarray, targets: np.ndarray, table: ColourTable, config: D
     l2 = np.maximum((tr - disc) / 2, 0.0)
     roundness = np.sqrt(l2 / np.maximum(l1, 1e-12))
     fill = area / np.maximum(4 * np.pi * np.sqrt(l1 * l2), 1e-12)
-    colour = table.classify(hue, sat, val)
+    colour = table.classify(hue, sat, val, blend=_MASK_SAT_FACTOR)
     return Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
 
 
@@ -453,6 +617,7 @@ def detect(
     config: DetectConfig | None = None,
     *,
     targets: np.ndarray | None = None,
+    gains: np.ndarray | None = None,
 ) -> Blobs:
     """Every marker-coloured blob of a frame, with sub-pixel centroids and colour classes.
 
@@ -476,5 +641,5 @@ def detect(
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise VisionError(f"detect: expected an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
-    cand = find_candidates(image, table, cfg) if targets is None else np.asarray(targets, np.float64)
-    return refine(image, cand, table, cfg)
+    cand = find_candidates(image, table, cfg, gains) if targets is None else np.asarray(targets, np.float64)
+    return refine(image, cand, table, cfg, gains)

@@ -41,7 +41,9 @@ class IdentifyConfig:
     fill_range:
         Range of a blob's area over that of the ellipse with its second moments (1 for a disc).
     area_range:
-        Range of a blob's area over the expected area of the disc it would be.
+        Range of a blob's area over the expected area of the disc it would be (the upper bound
+        for body discs: a heading disc's area is bounded by its being nearer the heading disc's
+        than the body disc's, since a small disc blurred into its top measures larger).
     distance_tolerance:
         Largest relative deviation of a pair's centre distance from the expected distance.
     """
@@ -162,11 +164,13 @@ class Identifier:
         head_area = np.pi * np.square(m.heading_diameter_m / 2 / fp)
         lo, hi = cfg.area_range
         # A blob is a body or a heading candidate, whichever disc its area is nearer (log ratio),
-        # so no blob can be both halves of one marker.
+        # so no blob can be both halves of one marker; that also bounds a heading disc's area
+        # from above (a small disc blurred into its top measures larger than it is) and a body
+        # disc's from below.
         area = np.maximum(blobs.area, 1e-9)
         nearer_body = np.abs(np.log(area / body_area)) <= np.abs(np.log(area / head_area))
         is_body = ok & nearer_body & (area >= lo * body_area) & (area <= hi * body_area)
-        is_head = ok & ~nearer_body & (area >= lo * head_area) & (area <= hi * head_area)
+        is_head = ok & ~nearer_body & (area >= lo * head_area)
         b = np.flatnonzero(is_body)
         h = np.flatnonzero(is_head)
         if b.size == 0 or h.size == 0:
