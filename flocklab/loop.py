@@ -5,7 +5,10 @@ One scheduler on a :mod:`flocklab.clock` clock runs two schedules on absolute de
 - the **vision tick** every ``vision_period`` (0.1 s): one frame per camera, the tracker's poses,
   each robot's controller on its local view (:mod:`flocklab.lab_control`), the heading controller
   and the wheel grid, and the tick's messages in the run log. The commands are ready at once; the
-  *frame-to-command latency* is the time from the frame's timestamp to that moment.
+  *frame-to-command latency* is the time from the frames' delivery to this process (the latest of
+  the tick's frames: a frame's ``delivered`` time, else when its source's ``read()`` returned it)
+  to that moment. The *capture-to-command latency* counts from the frames' timestamps (capture)
+  instead: it adds the cameras' exposure and transfer (and, for rendered frames, the rendering).
 - the **command tick** every ``command_period`` (0.08 s): the newest wheel speeds go to every
   robot, except to a robot whose pose is stale (last seen more than ``stale_after`` ago) or that
   was not controlled: it gets ``D,0,0`` until it is seen again. The *pose age at send* is the time
@@ -234,6 +237,8 @@ class LoopSummary:
     latency_median: float | None
     latency_p99: float | None
     latency_max: float | None
+    capture_latency_median: float | None
+    capture_latency_p99: float | None
     send_age_median: float | None
     send_age_p99: float | None
     deadline_misses: int
@@ -274,6 +279,7 @@ class LoopSummary:
             "wall_time": self.wall_time,
             "latency_median": self.latency_median, "latency_p99": self.latency_p99,
             "latency_max": self.latency_max,
+            "capture_latency_median": self.capture_latency_median, "capture_latency_p99": self.capture_latency_p99,
             "send_age_median": self.send_age_median, "send_age_p99": self.send_age_p99,
             "deadline_misses": self.deadline_misses, "skipped_ticks": self.skipped_ticks,
             "command_ticks": self.command_ticks,
@@ -423,6 +429,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     was_controlled = np.zeros(n, dtype=bool)
     outbox = _Outbox(n, settings.stale_after)
     latencies: list[float] = []
+    capture_latencies: list[float] = []
     ticker_stop = threading.Event()
     ticker = None if clock.simulated else _CommandTicker(command, outbox, parts.link, clock, end=end,
                                                          dry_run=settings.dry_run, stop=ticker_stop)
@@ -468,6 +475,9 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                 if parts.on_vision is not None:
                     parts.on_vision(now)
                 frames, evs = cameras.read()
+                read_done = clock.now()
+                arrived = max((read_done if f.delivered is None else f.delivered for f in frames if f is not None),
+                              default=read_done)
                 poses: PoseSet = parts.tracker.process(frames)
                 delivered = len(poses.health.uncovered) < len(frames)
                 # known robots: fresh ones where tracked, stale ones held where last seen
@@ -496,10 +506,11 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                 step = control.step(inp, carry)
                 carry, controlled = step.carry, step.controlled
                 ready = clock.now()
-                latency = ready - poses.t if delivered else None
+                latency = ready - arrived if delivered else None
                 outbox.publish(step.wheels, controlled, seen_at, float(poses.t) if delivered else None)
                 if latency is not None:
                     latencies.append(latency)
+                    capture_latencies.append(ready - poses.t)
                 health = parts.link.health()
                 states = _link_states(health)
                 evs += links.update(health, settled=now - t0 >= settings.link_grace)
@@ -570,6 +581,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     if error is not None:
         raise error
     med, p99, mx = _quantiles(latencies)
+    cmed, cp99, _ = _quantiles(capture_latencies)
     amed, ap99, _ = _quantiles(outbox.send_ages)
     stopped = [int(ids[k]) for k in range(n) if len(report.confirmed) == n and report.confirmed[k]]
     return LoopSummary(
@@ -578,7 +590,8 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
         sim_time=clock.now() - t0, wall_time=time.perf_counter() - wall0, final=final,
         convergence_time=conv.time, connected_time=connected.time, min_distance=closest,
         collisions=int(collisions), convergence_threshold=settings.convergence_threshold,
-        latency_median=med, latency_p99=p99, latency_max=mx, send_age_median=amed, send_age_p99=ap99,
+        latency_median=med, latency_p99=p99, latency_max=mx, capture_latency_median=cmed,
+        capture_latency_p99=cp99, send_age_median=amed, send_age_p99=ap99,
         deadline_misses=vision.misses + command.misses, skipped_ticks=vision.skipped + command.skipped,
         robots_stopped=stopped, stop_confirmed=report.all_confirmed,
         stop_errors=[e for e in report.errors if e], link_lost_events=links.lost_events,

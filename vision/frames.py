@@ -33,6 +33,9 @@ class Frame:
     truth:
         For rendered frames (synthetic or replayed datasets), what the camera truly saw; ``None``
         for real cameras.
+    delivered:
+        Seconds on the run clock when the image had arrived in this process (a camera's transfer
+        done, a shared buffer written); ``None``: when the source's ``read()`` returned it.
     """
 
     image: np.ndarray
@@ -40,6 +43,7 @@ class Frame:
     camera: str
     index: int
     truth: FrameTruth | None = None
+    delivered: float | None = None
 
     def __post_init__(self) -> None:
         img = self.image
