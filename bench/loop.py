@@ -1,13 +1,24 @@
-"""The lab loop's costs: per-tick time of rendering, vision, control, driver and recording; frame-to-
-command latency; the lab side's CPU share of one core at real time; ``--fast`` against real time;
-the robot-side command jitter (interval between D commands arriving at the emulator minus 80 ms).
+"""The lab loop's costs and timing, with the world (emulated robots and renderer) in its own process.
 
-Run: ``python bench/loop.py [--seconds S]``. Real-time runs take ``S`` seconds each (7 and 30 robots).
+Per vision tick, ms: rendering (in the world process, or in the lab's thread with ``--fast``),
+the lab's wait for the frames after its trigger, vision (tracker), control (re-run from the
+recording), the driver's send call and recording. Frame-to-command latency from the frames'
+delivery to the lab (median, p99), and from their capture (rendering included). The lab process's
+CPU share of one core at real time (its whole process time: tracker, control, driver threads,
+ticker, recording; the world is another process). Robot-side command jitter (interval between D
+commands arriving at the emulators minus 80 ms, measured in the world process) beside the lab-side
+jitter of the ticker's send calls. ``--fast`` (simulated clock, world inline, rendering included)
+against real time.
+
+Run: ``python bench/loop.py [--seconds S] [--busy N] [--robots 7 30]``. Each real-time run takes
+``S`` seconds plus the world's start; ``--busy N`` runs them again beside N CPU-bound processes
+(ended on exit).
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 import tempfile
 import time
@@ -21,22 +32,26 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 import numpy as np  # noqa: E402
 
 from flocklab.clock import MonotonicClock, SimulatedClock  # noqa: E402
-from flocklab.demo_rig import build_demo_rig, demo_scenario  # noqa: E402
+from flocklab.demo_rig import build_demo_rig, command_jitter, demo_scenario  # noqa: E402
 from flocklab.loop import run_loop  # noqa: E402
 from flocklab.loop_record import LoopRecording, loop_manifest, recontrol_loop  # noqa: E402
 from recordings.reader import RunLog  # noqa: E402
 
+BUSY = "while True: pass"
+
 
 class Timed:
-    """Wraps one method of an object and sums the seconds spent in it."""
+    """Wraps one method of an object; sums the seconds spent in it and keeps each call's start."""
 
     def __init__(self, obj: object, name: str) -> None:
         self.total = 0.0
         self.calls = 0
+        self.starts: list[float] = []
         inner = getattr(obj, name)
 
         def timed(*a, **k):
             t = time.perf_counter()
+            self.starts.append(t)
             try:
                 return inner(*a, **k)
             finally:
@@ -46,62 +61,88 @@ class Timed:
         setattr(obj, name, timed)
 
 
-def measure(robots: int, seconds: float, fast: bool, folder: Path) -> dict[str, float]:
+def _q(values, q: float) -> float:
+    return 1e3 * float(np.quantile(values, q)) if len(values) else float("nan")
+
+
+def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str) -> dict[str, float]:
     clock = SimulatedClock() if fast else MonotonicClock()
     with build_demo_rig(clock, scenario=demo_scenario(robots), seconds=seconds) as rig:
-        path = folder / f"loop-{robots}-{'fast' if fast else 'rt'}.mcap"
+        path = folder / f"loop-{robots}-{tag}.mcap"
         manifest = loop_manifest("bench", rig.settings, rig.parts.vehicle, cameras=[c.name for c in rig.cameras])
         rig.parts.recording = LoopRecording(path, manifest, rig.settings)
-        render = [Timed(s.source, "read") for s in rig.parts.sources]
+        read = [Timed(s, "read") for s in rig.parts.sources]
         vision = Timed(rig.parts.tracker, "process")
         driver = Timed(rig.parts.link, "send_wheel_speeds")
         recording = Timed(rig.parts.recording, "record_tick")
         wall = time.perf_counter()
         cpu = time.process_time()
         s = run_loop(rig.parts, rig.settings, clock)
+        cpu = time.process_time() - cpu
         wall = time.perf_counter() - wall
-        arrivals = [np.array([r.t for r in emu.received if r.command is not None and r.command.letter == "D"])
-                    for emu in rig.emulators]
+        render = np.array(rig.render_seconds())
+        jmed, jp99 = command_jitter(rig.command_arrivals(), rig.settings.command_period)
+        mode = rig.world_mode
     t = time.perf_counter()
     recontrol_loop(RunLog.open(path))
     control = time.perf_counter() - t
     ticks = max(s.ticks, 1)
-    jitter = np.concatenate([np.abs(np.diff(a[:-1]) - 0.08) for a in arrivals if len(a) > 3])
-    out = {
-        "render_ms": 1e3 * sum(r.total for r in render) / ticks,
+    sends = np.abs(np.diff(np.array(driver.starts)) - rig.settings.command_period)
+    wait = sum(r.total for r in read) / ticks
+    return {
+        "world": mode, "render_ms": 1e3 * float(np.median(render)) if len(render) else float("nan"),
+        "wait_ms": 1e3 * wait - (1e3 * float(np.mean(render)) if mode == "inline" else 0.0),
         "vision_ms": 1e3 * vision.total / ticks, "control_ms": 1e3 * control / ticks,
         "driver_ms": 1e3 * driver.total / max(driver.calls, 1), "recording_ms": 1e3 * recording.total / ticks,
-        "sim_s": s.sim_time, "wall_s": wall, "cpu_s": time.process_time() - cpu,
+        "sim_s": s.sim_time, "wall_s": wall, "cpu_share": cpu / s.sim_time,
         "lat_med_ms": 1e3 * (s.latency_median or 0), "lat_p99_ms": 1e3 * (s.latency_p99 or 0),
-        "misses": s.deadline_misses, "jitter_p99_ms": 1e3 * float(np.quantile(jitter, 0.99)) if len(jitter) else float("nan"),
-        "ticks": s.ticks, "E": s.final.deviation_energy_normalized if s.final else float("nan"),
+        "cap_med_ms": 1e3 * (s.capture_latency_median or 0), "cap_p99_ms": 1e3 * (s.capture_latency_p99 or 0),
+        "misses": s.deadline_misses, "jitter_p99_ms": float("nan") if jp99 is None else 1e3 * jp99,
+        "jitter_med_ms": float("nan") if jmed is None else 1e3 * jmed,
+        "send_jitter_p99_ms": _q(sends[:-1], 0.99), "ticks": s.ticks,
+        "E": s.final.deviation_energy_normalized if s.final else float("nan"),
     }
-    # lab side per real second: tracker + control + driver + recording (no renderer, no emulator)
-    lab = (vision.total + control + driver.total + recording.total)
-    out["lab_cpu_share"] = lab / s.sim_time
-    out["render_share_of_latency_ms"] = out["render_ms"]
-    return out
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--seconds", type=float, default=10.0)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seconds", type=float, default=10.0, help="seconds of each run (default 10)")
+    parser.add_argument("--busy", type=int, default=0, metavar="N",
+                        help="also run in real time beside N CPU-bound processes")
+    parser.add_argument("--robots", type=int, nargs="+", default=[7, 30])
+    parser.add_argument("--no-fast", action="store_true", help="skip the --fast runs")
     args = parser.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="bench-loop-"))
     rows = []
-    for robots in (7, 30):
-        for fast in (False, True):
-            rows.append((robots, "fast" if fast else "real time", measure(robots, args.seconds, fast, folder)))
-    print(f"{'robots':>6} {'clock':>9} | {'render':>7} {'vision':>7} {'control':>7} {'driver':>7} {'record':>7} ms/tick"
-          f" | {'lat med':>7} {'lat p99':>7} ms | {'lab CPU':>7} | {'speed':>6} | {'jitter p99':>10} | misses  E/d^2")
+    for robots in args.robots:
+        rows.append((robots, "real time", measure(robots, args.seconds, False, folder, "rt")))
+        if args.busy:
+            hogs = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(args.busy)]
+            try:
+                rows.append((robots, f"busy {args.busy}", measure(robots, args.seconds, False, folder, "busy")))
+            finally:
+                for h in hogs:
+                    h.kill()
+                for h in hogs:
+                    h.wait()
+        if not args.no_fast:
+            rows.append((robots, "fast", measure(robots, args.seconds, True, folder, "fast")))
+    print(f"{'robots':>6} {'clock':>9} {'world':>7} | {'render':>6} {'wait':>6} {'vision':>6} {'control':>7} "
+          f"{'driver':>6} {'record':>6} ms/tick | {'lat med':>7} {'p99':>6} | {'cap med':>7} {'p99':>6} ms | "
+          f"{'lab CPU':>7} | {'speed':>6} | {'jitter robot med':>16} {'p99':>6} {'send p99':>8} ms | misses  E/d^2")
     for robots, clock, m in rows:
-        speed = m["sim_s"] / m["wall_s"]
-        print(f"{robots:>6} {clock:>9} | {m['render_ms']:7.2f} {m['vision_ms']:7.2f} {m['control_ms']:7.2f} "
-              f"{m['driver_ms']:7.2f} {m['recording_ms']:7.2f}        | {m['lat_med_ms']:7.2f} {m['lat_p99_ms']:7.2f}    | "
-              f"{100 * m['lab_cpu_share'] if clock == 'real time' else float('nan'):6.1f}% | {speed:5.1f}x | "
-              f"{m['jitter_p99_ms'] if clock == 'real time' else float('nan'):8.2f}ms | {m['misses']:6d}  {m['E']:.4f}")
-    print("latency: frame timestamp (scene time, before rendering) to commands ready; includes the rendering.")
-    print("lab CPU: tracker + control + driver call + recording, seconds per second of run (one core).")
+        rt = clock != "fast"
+        nan = float("nan")
+        print(f"{robots:>6} {clock:>9} {m['world']:>7} | {m['render_ms']:6.2f} {m['wait_ms']:6.2f} "
+              f"{m['vision_ms']:6.2f} {m['control_ms']:7.2f} {m['driver_ms']:6.2f} {m['recording_ms']:6.2f}         | "
+              f"{m['lat_med_ms']:7.2f} {m['lat_p99_ms']:6.2f} | {m['cap_med_ms']:7.2f} {m['cap_p99_ms']:6.2f}    | "
+              f"{100 * m['cpu_share'] if rt else nan:6.1f}% | {m['sim_s'] / m['wall_s']:5.1f}x | "
+              f"{m['jitter_med_ms'] if rt else nan:16.2f} {m['jitter_p99_ms'] if rt else nan:6.2f} "
+              f"{m['send_jitter_p99_ms'] if rt else nan:8.2f}    | {m['misses']:6d}  {m['E']:.4f}")
+    print("render: per vision tick, both cameras (world process: its whole answer to the trigger). wait: the lab's")
+    print("  wait for the frames after its trigger (real time). lat: frames delivered -> commands ready; cap: captured")
+    print("  -> commands ready (rendering included). lab CPU: the lab process's CPU time per second of run (one core).")
+    print("  jitter robot: |interval - 80 ms| between D commands at the emulators; send: between the ticker's sends.")
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ camera that stops delivering, a robot occluded in both cameras (a disc held over
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -46,7 +47,12 @@ from vision.degrade import Degradations
 from vision.frames import Frame
 from vision.tracker import Tracker, TrackerConfig
 
-__all__ = ["BASE_ROBOTS", "BASE_TABLE_M", "DemoFault", "DemoRig", "build_demo_rig", "demo_scenario", "table_for"]
+#: ``SCHED_FIFO`` priorities of a real-time demo: the emulated robots (hardware stand-ins) above the
+#: command ticker above the driver's robot threads (each ticker tick wakes every one of them).
+ROBOT_PRIORITY, TICKER_PRIORITY, DRIVER_PRIORITY = 40, 30, 20
+
+__all__ = ["BASE_ROBOTS", "BASE_TABLE_M", "DemoFault", "DemoRig", "build_demo_rig", "command_jitter", "demo_scenario",
+           "table_for"]
 
 
 class _Camera:
@@ -57,9 +63,13 @@ class _Camera:
         self.source = world.sources[index]
         self.camera = self.source.camera
         self._world, self._index = world, index
+        self.render_s: list[float] = []
+        """Seconds each read spent rendering."""
 
     def read(self) -> Frame | None:
+        t = time.perf_counter()
         frame = self.source.read()
+        self.render_s.append(time.perf_counter() - t)
         return None if self._world.camera_down[self._index] else frame
 
     def close(self) -> None:
@@ -99,6 +109,7 @@ class DemoRig:
     inline: DemoWorld | None = None
     process: WorldProcess | None = None
     _closed: bool = field(default=False, repr=False)
+    _t0: float | None = field(default=None, repr=False)
 
     def __enter__(self) -> DemoRig:
         return self
@@ -138,6 +149,20 @@ class DemoRig:
             if self.process is not None:
                 self.process.close()
 
+    def render_seconds(self) -> list[float]:
+        """Seconds each vision tick spent rendering both cameras so far (in the world process: its
+        whole answer to the trigger, faults and truth included)."""
+        if self.process is not None:
+            return list(self.process.render_s)
+        cams = [c.render_s for c in self.parts.sources if isinstance(c, _Camera)]
+        return [sum(r) for r in zip(*cams, strict=False)]
+
+    def command_arrivals(self) -> list[np.ndarray]:
+        """For each robot, ``time.monotonic()`` (s) of every ``D`` command it received, oldest first:
+        when its last byte arrived at the robot (the emulator, in whichever process it runs)."""
+        return [np.array([r.t for r in emu.received if r.command is not None and r.command.letter == "D"])
+                for emu in self.emulators]
+
     def truth(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The robots' true ids, positions (m) and headings (rad): now (inline), or at the latest
         frames' capture (world process)."""
@@ -148,11 +173,31 @@ class DemoRig:
 
     def on_vision(self, t: float) -> None:
         """Before the tick's frames at run-clock time ``t``: apply the fault schedule (inline), or
-        trigger the world process's cameras (which apply it there)."""
+        trigger the world process's cameras (which apply it there). The schedule counts from the
+        run's first vision tick."""
+        if self._t0 is None:
+            self._t0 = t
         if self.inline is not None:
-            self.inline.apply_faults(t)
+            self.inline.apply_faults(t - self._t0)
         elif self.process is not None:
-            self.process.trigger(t)
+            self.process.trigger(t - self._t0)
+
+
+def command_jitter(arrivals: Sequence[np.ndarray], period: float) -> tuple[float | None, float | None]:
+    """Median and 99th percentile (s) of the robot-side command jitter: ``|interval - period|``
+    between consecutive ``D`` commands arriving at each robot, the final stop left out; ``None``
+    when no robot received four commands.
+
+    >>> import numpy as np
+    >>> med, p99 = command_jitter([np.array([0.0, 0.08, 0.161, 0.24, 0.25])], 0.08)
+    >>> round(med * 1e3, 3), round(p99 * 1e3, 3)
+    (1.0, 1.0)
+    """
+    gaps = [np.abs(np.diff(a[:-1]) - period) for a in arrivals if len(a) > 3]
+    if not gaps:
+        return None, None
+    j = np.concatenate(gaps)
+    return float(np.median(j)), float(np.quantile(j, 0.99))
 
 
 def demo_scenario(robots: int = 7, *, obstacles: Sequence[tuple[float, float, float]] = (),
@@ -177,6 +222,7 @@ def build_demo_rig(
     degradations: Degradations | None = None,
     stale_after: float = 0.25,
     world: str | None = None,
+    realtime: bool = True,
 ) -> DemoRig:
     """Assemble the demo (the emulators are started, the driver's ports open).
 
@@ -202,6 +248,11 @@ def build_demo_rig(
         Where the emulated robots and the renderer run: ``"process"`` (a second process; real time
         only) or ``"inline"`` (this process). ``None``: ``"process"`` in real time, ``"inline"`` on
         a simulated clock.
+    realtime:
+        In real time, where the system allows it (Linux, ``CAP_SYS_NICE``): the emulated robots'
+        threads, the driver's robot threads and the command ticker run on ``SCHED_FIFO``
+        (:mod:`robots.realtime`), so the command period holds on a busy machine. Refused, they
+        keep the ordinary policy (the loop logs why).
 
     Raises
     ------
@@ -229,7 +280,8 @@ def build_demo_rig(
         obstacle_radii=tuple(ob.radius for ob in sc.obstacles) or None,
         duration=seconds, dry_run=dry_run, frames_every=frames_every, stale_after=stale_after,
         convergence_threshold=sc.convergence_threshold, collision_distance=sc.robot.diameter_m,
-        name=f"demo-{sc.name}", seed=sc.seed)
+        name=f"demo-{sc.name}", seed=sc.seed,
+        ticker_priority=TICKER_PRIORITY if realtime and not simulated else None)
     rig = DemoRig(parts=None, settings=settings, scenario=sc, fleet=None,  # type: ignore[arg-type]
                   cameras=cameras, markers=markers, table=table, faults=tuple(faults))
     try:
@@ -240,13 +292,15 @@ def build_demo_rig(
             sources = [_Camera(rig.inline, k) for k in range(len(cameras))]
         else:
             rig.process = WorldProcess(sc, start=clock.to_monotonic(0.0), faults=faults,  # type: ignore[attr-defined]
-                                       degradations=degradations, frame_timeout=settings.vision_period)
+                                       degradations=degradations, frame_timeout=settings.vision_period,
+                                       robot_priority=ROBOT_PRIORITY if realtime else None)
             paths = rig.process.paths
             sources = [SharedFrameSource(rig.process, k) for k in range(len(cameras))]
         if not dry_run:
             rig.fleet = Fleet(paths, FleetConfig(
                 robot=KheperaConfig(model=sc.robot), period=0.08,
-                watchdog_timeout=600.0 if simulated else 0.5, lost_after=1.0))
+                watchdog_timeout=600.0 if simulated else 0.5, lost_after=1.0,
+                thread_priority=DRIVER_PRIORITY if realtime and not simulated else None))
         tracker = Tracker(cameras, markers, TrackerConfig(period_s=settings.vision_period))
         rig.parts = LabParts(sources=sources, tracker=tracker, vehicle=sc.make_vehicle(),
                              link=rig.fleet if rig.fleet is not None else DryLink(n), truth=rig.truth,

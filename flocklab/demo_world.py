@@ -37,7 +37,8 @@ BASE_ROBOTS = 7
 
 @dataclass(frozen=True)
 class DemoFault:
-    """A fault at run-clock time ``at`` (s), lasting ``seconds`` (``None``: to the end).
+    """A fault ``at`` seconds after the run's first vision tick, lasting ``seconds`` (``None``: to
+    the end).
 
     ``kind`` is ``"link"`` (robot ``target``'s link drops, and comes back after ``seconds``),
     ``"camera"`` (camera index ``target`` stops delivering) or ``"occlude"`` (robot id ``target``

@@ -21,9 +21,11 @@ In real time the command tick runs in a thread of its own (:class:`_CommandTicke
 tick that takes longer than usual (a whole-frame search, rendering in the demo) does not delay the
 robots' commands: the vision tick publishes the newest wheel speeds in an :class:`_Outbox` and the
 ticker sends whatever is there at each deadline. OpenCV and numpy release the interpreter lock, and
-the interpreter's switch interval is shortened during the run so that Python work of the vision
-tick hands over to the waking ticker within a millisecond. On the simulated clock both schedules
-run in turn in one thread, deterministically.
+the interpreter's switch interval is shortened during the run (``switch_interval``) so that Python
+work of the vision tick hands over to the waking ticker within a millisecond. With
+``ticker_priority`` the ticker's thread runs on ``SCHED_FIFO``: the operating system wakes it at
+its deadline ahead of every ordinary process of a busy machine. On the simulated clock both
+schedules run in turn in one thread, deterministically.
 
 Supervision: a camera that fails (returns None or raises) is reported and the run goes on; its
 robots' poses go stale and they stop. A robot whose link is lost is reported (an event) and the
@@ -54,6 +56,7 @@ from flocklab.clock import Clock
 from flocklab.lab_control import ControlInput, LocalControl
 from flocklab.supervision import CameraWatch, LinkWatch, stop_on_signals
 from recordings.from_control import event_payload
+from robots.realtime import realtime_threads
 from robots.safety import StopReport
 from vision.poses import PoseSet
 
@@ -133,6 +136,13 @@ class LoopSettings:
         the clock moves on (a dead link answers at once; this bounds a stuck one).
     name, seed:
         What the summary calls the run, and the seed of its random start (or ``None``).
+    ticker_priority:
+        In real time, run the command ticker's thread on ``SCHED_FIFO`` at this priority (1..99,
+        :mod:`robots.realtime`); ``None``: the ordinary policy. Refused by the system, the run goes
+        on with the ordinary policy and an event says why.
+    switch_interval:
+        The interpreter's switch interval during a real-time run, s: the longest a waking ticker
+        waits for the interpreter lock while another thread computes.
     """
 
     robot_ids: tuple[int, ...]
@@ -153,9 +163,12 @@ class LoopSettings:
     link_grace: float = 1.5
     name: str = "lab"
     seed: int | None = None
+    ticker_priority: int | None = None
+    switch_interval: float = 0.001
 
     def __post_init__(self) -> None:
-        for key in ("vision_period", "command_period", "stale_after", "miss_tolerance", "deliver_timeout"):
+        for key in ("vision_period", "command_period", "stale_after", "miss_tolerance", "deliver_timeout",
+                    "switch_interval"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"loop settings: {key} = {value!r} must be a positive number of seconds")
@@ -363,13 +376,19 @@ class _CommandTicker(threading.Thread):
     speeds go to the link. An error ends the ticker and is kept for the loop to raise."""
 
     def __init__(self, schedule: _Schedule, outbox: _Outbox, link: RobotLink, clock: Clock, *,
-                 end: float, dry_run: bool, stop: threading.Event) -> None:
+                 end: float, dry_run: bool, stop: threading.Event, priority: int | None = None) -> None:
         super().__init__(name="flocklab-command-ticker", daemon=True)
         self.schedule, self.outbox, self.link, self.clock = schedule, outbox, link, clock
         self.end, self.dry_run, self.stop, self.error = end, dry_run, stop, None
         self.failed = threading.Event()
+        self.priority = priority
+        self.priority_error: str | None = None
+        self.started_up = threading.Event()
 
     def run(self) -> None:
+        if self.priority is not None:
+            self.priority_error = realtime_threads([0], self.priority)
+        self.started_up.set()
         try:
             while self.schedule.due < self.end and self.clock.sleep_until(self.schedule.due, self.stop):
                 now = self.clock.now()
@@ -432,7 +451,8 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     capture_latencies: list[float] = []
     ticker_stop = threading.Event()
     ticker = None if clock.simulated else _CommandTicker(command, outbox, parts.link, clock, end=end,
-                                                         dry_run=settings.dry_run, stop=ticker_stop)
+                                                         dry_run=settings.dry_run, stop=ticker_stop,
+                                                         priority=settings.ticker_priority)
     switch_interval = sys.getswitchinterval()
     conv = flock_metrics.ConvergenceTracker(settings.convergence_threshold)
     connected = flock_metrics.ConvergenceTracker(1.5)
@@ -451,8 +471,11 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     try:
         with stop_on_signals(stop) as received:
             if ticker is not None:
-                sys.setswitchinterval(0.001)
+                sys.setswitchinterval(settings.switch_interval)
                 ticker.start()
+                ticker.started_up.wait()
+                if ticker.priority_error:
+                    log_events([event_payload("warning", "realtime", f"command ticker: {ticker.priority_error}")])
             while True:
                 due = vision.due if ticker is not None else min(vision.due, command.due)
                 if due >= end:

@@ -45,6 +45,7 @@ import numpy as np
 
 from flocklab import scenario as scen
 from flocklab.demo_world import DemoFault, DemoWorld, demo_layout
+from robots.realtime import realtime_threads
 from robots.responder import Received
 from vision.degrade import Degradations
 from vision.frames import Frame
@@ -87,7 +88,9 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
         world = DemoWorld(scenario, clock=lambda: time.monotonic() - start, simulated=False, faults=faults,
                           degradations=degradations)
         layout = _layout(world.cameras)
-        ctrl.send(("ready", world.start()))
+        paths = world.start()
+        _, xy, theta = world.truth()
+        ctrl.send(("ready", paths, xy, theta))
         while True:
             if not ctrl.poll(0.5):
                 if os.getppid() != parent:
@@ -108,6 +111,9 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
                     _slot(shm.buf, layout, j, k % 2)[...] = frame.image
                     entries.append((k % 2, frame.timestamp))
                 frames_out.send((k, entries, time.monotonic() - start, xy, theta, time.perf_counter() - t_render))
+            elif msg[0] == "priority":
+                robots = [t for t in threading.enumerate() if t.name.startswith("khepera-emulator-")]
+                ctrl.send(("priority", realtime_threads(robots, msg[1])))
             elif msg[0] == "received":
                 ctrl.send(("received", [e.received for e in world.emulators]))
             elif msg[0] == "stop":
@@ -144,6 +150,10 @@ class WorldProcess:
         delivering nothing.
     start_timeout:
         Seconds to wait for the world to come up (a fresh interpreter imports numpy and OpenCV).
+    robot_priority:
+        Run the emulated robots' serving threads on ``SCHED_FIFO`` at this priority (they stand
+        in for robots with processors of their own, which the lab's load does not slow down);
+        ``None``: the ordinary policy. :attr:`priority_error` says why when the system refused.
 
     Raises
     ------
@@ -153,7 +163,7 @@ class WorldProcess:
 
     def __init__(self, scenario: scen.Scenario, *, start: float, faults: Sequence[DemoFault] = (),
                  degradations: Degradations | None = None, frame_timeout: float = 0.1,
-                 start_timeout: float = 60.0) -> None:
+                 start_timeout: float = 60.0, robot_priority: int | None = None) -> None:
         self.start = float(start)
         self.frame_timeout = float(frame_timeout)
         self.table, self.markers, self.cameras = demo_layout(scenario.agents)
@@ -169,8 +179,10 @@ class WorldProcess:
         """Why the world is gone (``None`` while it runs)."""
         self.render_s: list[float] = []
         """Seconds the world spent on each trigger (faults, truth, rendering both cameras)."""
-        self.truth_xy = np.full((scenario.agents, 2), np.nan)
+        self.truth_xy = np.zeros((scenario.agents, 2))
+        """The robots' true positions (m) at the latest frames' capture (at the start: the start)."""
         self.truth_theta = np.zeros(scenario.agents)
+        """Their true headings (rad), likewise."""
         ctx = mp.get_context("spawn")
         self._ctrl, child_ctrl = ctx.Pipe(duplex=True)
         self._frames, child_frames = ctx.Pipe(duplex=False)
@@ -185,6 +197,8 @@ class WorldProcess:
             if reply[0] != "ready":
                 raise WorldProcessError(f"world process did not start: {reply[1]}")
             self.paths: list[str] = list(reply[1])
+            self.truth_xy, self.truth_theta = reply[2], reply[3]
+            self.priority_error = None if robot_priority is None else self.robots_realtime(robot_priority)
         except BaseException:
             self.close()
             raise
@@ -204,7 +218,7 @@ class WorldProcess:
                 raise WorldProcessError(f"world process: no answer to {what} within {timeout:.0f} s")
 
     def trigger(self, t: float) -> None:
-        """Ask for the frames of the vision tick at run-clock time ``t`` (s)."""
+        """Ask for the frames of a vision tick; ``t`` (s) is the time of the fault schedule."""
         if self.dead is not None:
             return
         with self._lock:
@@ -246,6 +260,15 @@ class WorldProcess:
     def image(self, camera: int, slot: int) -> np.ndarray:
         """A copy of the image in ``slot`` of ``camera``'s double buffer."""
         return _slot(self._shm.buf, self._layout, camera, slot).copy()
+
+    def robots_realtime(self, priority: int) -> str | None:
+        """Put the emulated robots' serving threads on ``SCHED_FIFO`` at ``priority`` (they stand in
+        for robots with processors of their own); ``None``, or why not."""
+        if self.dead is not None:
+            raise WorldProcessError(self.dead)
+        with self._lock:
+            self._ctrl.send(("priority", int(priority)))
+            return self._wait_ctrl(10.0, "a request for real-time robots")[1]
 
     def received(self) -> list[list[Received]]:
         """Every command line each emulated robot received so far, in robot order (from the world)."""

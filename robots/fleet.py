@@ -9,7 +9,12 @@ not all offer) or still run each exchange in a thread. At tens of robots the thr
 nothing worth measuring (``bench/robots.py``).
 
 Each robot thread holds a mailbox of one command: :meth:`Fleet.send` overwrites it, so a robot
-that fell behind skips to the newest command instead of working through a backlog. A robot whose
+that fell behind skips to the newest command instead of working through a backlog. With
+``FleetConfig.write_ahead`` (the default) :meth:`Fleet.send` also writes each command's first
+attempt itself, one write per robot whose link is idle (:meth:`robots.link.Link.write_ahead`):
+the commands leave together at the caller's deadline, not when each of the robot threads gets
+the processor and the interpreter lock; the robot's thread then only waits for the reply and
+retries when there is none. A robot whose
 commands stop arriving for ``watchdog_timeout`` seconds is stopped by its own thread.
 
 :meth:`Fleet.send` quantises with :meth:`robots.model.KheperaModel.wheel_commands`, the simulator's
@@ -37,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from robots.errors import RobotConfigError, RobotError
 from robots.guardian import Guardian, GuardianConfig
 from robots.khepera import Khepera, KheperaConfig
+from robots.realtime import realtime_threads
 from robots.safety import StopReport, Watchdog, stop_until
 
 __all__ = ["Fleet", "FleetConfig", "GuardianConfig", "RobotHealth", "Ticker", "TickDelivery"]
@@ -66,6 +72,15 @@ class FleetConfig:
         Start a guardian process with these settings, which stops every robot when this
         process is killed, freezes or exits (:mod:`robots.guardian`); None for none (or start
         one later with :meth:`Fleet.start_guardian`).
+    thread_priority:
+        Run every robot's thread on ``SCHED_FIFO`` at this priority (1..99,
+        :mod:`robots.realtime`), so it answers its command as soon as the command is posted even
+        on a busy machine; None: the ordinary policy. Where the system refuses it the threads keep
+        the ordinary policy and :attr:`Fleet.priority_error` says why.
+    write_ahead:
+        The thread that calls :meth:`Fleet.send` writes every robot's command itself, one write
+        each, and each robot's thread only waits for the reply (and retries); ``False``: each
+        robot's thread writes its own command when it gets to run.
     """
 
     robot: KheperaConfig = field(default_factory=KheperaConfig)
@@ -75,6 +90,8 @@ class FleetConfig:
     stop_timeout: float = 2.0
     history: int = 2000
     guardian: GuardianConfig | None = None
+    thread_priority: int | None = None
+    write_ahead: bool = True
 
     def __post_init__(self) -> None:
         for name in ("period", "watchdog_timeout", "lost_after", "stop_timeout"):
@@ -216,6 +233,7 @@ class _RobotThread(threading.Thread):
         self.interruptions = 0
         """Commands that failed plus watchdog stops: where the chain of delivered commands broke."""
         self._clean: deque[bool] = deque(maxlen=8)
+        self.priority_error: str | None = None
 
     def post(self, tick: int, left: int, right: int) -> None:
         with self._cond:
@@ -242,6 +260,8 @@ class _RobotThread(threading.Thread):
             self._cond.notify_all()
 
     def run(self) -> None:
+        if self.config.thread_priority is not None:
+            self.priority_error = realtime_threads([0], self.config.thread_priority)
         while True:
             job, detail = self._next_job()
             if job == "close":
@@ -488,6 +508,11 @@ class Fleet:
         self._tick += 1
         self._sent_at = time.monotonic()
         for thread, (left, right) in zip(self._threads, array.tolist(), strict=True):
+            if self.config.write_ahead:
+                try:
+                    thread.robot.write_ahead_wheel_speeds(left, right)
+                except RobotError:
+                    pass  # the robot's thread sends it and reports the failure
             thread.post(self._tick, left, right)
         return self._tick
 
@@ -506,6 +531,12 @@ class Fleet:
         for thread in self._threads:
             thread.wait_finished(tick, deadline)
         return np.array([t.confirmed[0] == tick for t in self._threads], dtype=bool)
+
+    @property
+    def priority_error(self) -> str | None:
+        """Why a robot thread did not get ``config.thread_priority`` (``None``: every one did, or
+        none was asked for)."""
+        return next((t.priority_error for t in self._threads if t.priority_error), None)
 
     def deliveries(self) -> list[TickDelivery]:
         """Recent ticks' delivery records, oldest first (the latest tick once the next is sent)."""

@@ -67,6 +67,17 @@ class Khepera:
 
     def set_wheel_speeds(self, left: int, right: int) -> None:
         """Send ``D,left,right``: wheel speeds in pulses per 10 ms, each within +-max_units."""
+        self._check_wheels(left, right)
+        self.command("D", int(left), int(right))
+
+    def write_ahead_wheel_speeds(self, left: int, right: int) -> bool:
+        """Write ``D,left,right`` now without waiting for the reply; the next
+        :meth:`set_wheel_speeds` with the same speeds only waits for it
+        (:meth:`robots.link.Link.write_ahead`). False when nothing was written (link busy or down)."""
+        self._check_wheels(left, right)
+        return self._link.write_ahead("D", int(left), int(right)) is not None
+
+    def _check_wheels(self, left: int, right: int) -> None:
         limit = self.config.model.max_units
         for name, value in (("left", left), ("right", right)):
             if isinstance(value, bool | float) or not -limit <= int(value) <= limit:
@@ -74,7 +85,6 @@ class Khepera:
                     f"wheel speed {name}={value!r} is not an integer within +-{limit}",
                     port=self.port,
                 )
-        self.command("D", int(left), int(right))
 
     def stop(self) -> None:
         """Send ``D,0,0`` until the robot confirms it with ``d`` (``stop_retries`` extra tries).

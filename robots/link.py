@@ -214,6 +214,7 @@ class Link:
         self._next_reconnect = 0.0
         self.last_attempts = 0
         """Attempts the latest command took (1 when it went through at once)."""
+        self._ahead: tuple[bytes, float] | None = None  # a frame written ahead, and when
         self._transport: Transport | None = Transport(port, self.config.serial)
 
     def command(self, letter: str, *args: int | str, retries: int | None = None) -> Reply:
@@ -253,6 +254,42 @@ class Link:
                 self._last_error = str(exc)
                 raise
 
+    def write_ahead(self, letter: str, *args: int | str) -> float | None:
+        """Write a command's first attempt now, from the calling thread, without waiting for its
+        reply: the next :meth:`command` with the same letter and arguments (from the robot's own
+        thread) then only waits for the reply, and retries as usual.
+
+        A fleet's ticker writes every robot's command this way, one write each, so they leave at
+        the deadline and not when each robot's thread gets to run. Nothing is written when the link
+        is busy (an exchange is under way) or down: that :meth:`command` writes as it would have.
+
+        Returns
+        -------
+        ``time.monotonic()`` of the write, or ``None`` when nothing was written.
+        """
+        try:
+            frame = protocol.encode(letter, *args, terminator=self.config.serial.terminator)
+        except ProtocolError:
+            return None
+        if not self._lock.acquire(blocking=False):
+            return None
+        try:
+            transport = self._transport
+            if transport is None:
+                return None
+            transport.discard_input()
+            self._reader.clear()
+            start = time.monotonic()
+            try:
+                transport.write(frame)
+            except PortError:
+                self._port_lost()
+                return None
+            self._ahead = (frame, start)
+            return start
+        finally:
+            self._lock.release()
+
     def stats(self) -> LinkStats:
         """A snapshot of the link's health."""
         rtts = np.array(list(self._rtts), dtype=np.float64)  # list(): one atomic copy
@@ -285,6 +322,8 @@ class Link:
 
     def _exchange(self, letter: str, frame: bytes, attempts: int) -> Reply:
         timeout = self.config.attempt_timeout(len(frame))
+        ahead, self._ahead = self._ahead, None
+        written_at = ahead[1] if ahead is not None and ahead[0] == frame else None
         outcome = _Outcome.TIMEOUT
         heard = b""
         for attempt in range(attempts):
@@ -295,7 +334,8 @@ class Link:
             try:
                 if attempt and outcome is not _Outcome.TIMEOUT:
                     self._resync(transport, timeout)
-                result, raw = self._attempt(transport, letter, frame, timeout)
+                result, raw = self._attempt(transport, letter, frame, timeout,
+                                            written_at if attempt == 0 else None)
             except PortError:
                 self._port_lost()
                 raise
@@ -317,9 +357,11 @@ class Link:
         raise ProtocolError(f"{outcome.value} to {letter!r} ({tries})", port=self.port)
 
     def _attempt(
-        self, transport: Transport, letter: str, frame: bytes, timeout: float
+        self, transport: Transport, letter: str, frame: bytes, timeout: float,
+        written_at: float | None = None,
     ) -> tuple[Reply | _Outcome, bytes]:
         """One write and the wait for its reply; returns the reply or why there was none.
+        With ``written_at`` the frame was written then (:meth:`write_ahead`): only the wait.
 
         Junk lines (a reset banner, line noise) that arrive ahead of the reply are counted and
         skipped: on a real line they come byte by byte before the reply, so the attempt keeps
@@ -327,10 +369,13 @@ class Link:
         command's letter are the robot's answer and end the attempt at once.
         """
         expected = letter.lower()
-        transport.discard_input()
-        self._reader.clear()
-        start = time.monotonic()
-        transport.write(frame)
+        if written_at is None:
+            transport.discard_input()
+            self._reader.clear()
+            start = time.monotonic()
+            transport.write(frame)
+        else:
+            start = written_at
         deadline = start + timeout
         heard = bytearray()
         outcome = _Outcome.TIMEOUT

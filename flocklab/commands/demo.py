@@ -11,10 +11,12 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from control.errors import ConfigError
 from flocklab.cli import CliError
 from flocklab.clock import MonotonicClock, SimulatedClock
-from flocklab.demo_rig import build_demo_rig, demo_scenario
+from flocklab.demo_rig import build_demo_rig, command_jitter, demo_scenario
 from flocklab.loop import LoopSummary, run_loop
 from flocklab.loop_record import LoopRecording, loop_manifest
 from flocklab.recording import calibration_texts
@@ -92,8 +94,10 @@ def _text(d: dict[str, Any]) -> str:
         f"  E/d^2 {'-' if e is None else f'{e:.4f}'}   lattice tolerance {cm(d['delta'])}   components {d['components']}"
         f"   convergence {'-' if conv is None else f'{conv:.1f} s'}",
         f"  minimum distance {cm(d['min_distance'])} ({d['collisions']} ticks with a collision)",
-        f"  latency frame->command median {ms(d['latency_median'])} p99 {ms(d['latency_p99'])}; "
+        f"  latency frame delivered->command median {ms(d['latency_median'])} p99 {ms(d['latency_p99'])}; "
         f"pose age at send median {ms(d['send_age_median'])}; deadline misses {d['deadline_misses']}",
+        f"  world {d['world']}: rendering median {ms(d['render_median'])}; capture->command median "
+        f"{ms(d['capture_latency_median'])}; command jitter at the robots p99 {ms(d['command_jitter_p99'])}",
         f"  robots stopped and confirmed: {len(d['robots_stopped'])}/{d['agents']}; link-lost events {d['link_lost_events']}",
         f"  recording {d['recording']}" + (f"   rerun {d['rrd']}" if d.get("rrd") else ""),
     ])
@@ -149,6 +153,8 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if rig.parts.live is not None:
                 rig.parts.live.close()
+        jitter = command_jitter(rig.command_arrivals(), rig.settings.command_period) if rig.fleet else (None, None)
+        render = rig.render_seconds()
         if tty:
             sys.stdout.write("\n")
     from recordings.reader import RunLog
@@ -158,6 +164,10 @@ def run(args: argparse.Namespace) -> int:
                marker_height_m=rig.markers.height_m, overwrite=True)
     data = summary.to_json()
     data["rrd"] = str(rrd)
+    data["world"] = rig.world_mode
+    data["command_jitter_median"], data["command_jitter_p99"] = jitter
+    data["render_median"] = float(np.median(render)) if render else None
+    data["render_p99"] = float(np.quantile(render, 0.99)) if render else None
     if args.json:
         json.dump(data, sys.stdout)
         sys.stdout.write("\n")
