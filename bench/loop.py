@@ -10,14 +10,17 @@ commands arriving at the emulators minus 80 ms, measured in the world process) b
 jitter of the ticker's send calls. ``--fast`` (simulated clock, world inline, rendering included)
 against real time.
 
-Run: ``python bench/loop.py [--seconds S] [--busy N] [--robots 7 30]``. Each real-time run takes
-``S`` seconds plus the world's start; ``--busy N`` runs them again beside N CPU-bound processes
-(ended on exit).
+Run: ``python bench/loop.py [--seconds S] [--busy N] [--robots 7 30] [--compare]``. Each real-time
+run takes ``S`` seconds plus the world's start; ``--busy N`` runs them again beside N CPU-bound
+processes (ended on exit). ``--compare`` runs, in real time, the measures that hold the command
+period one after the other, from none (the interpreter's default 5 ms switch interval, robot threads
+that write their own commands, the ordinary scheduling policy) to all.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import subprocess
 import sys
 import tempfile
@@ -38,6 +41,10 @@ from flocklab.loop_record import LoopRecording, loop_manifest, recontrol_loop  #
 from recordings.reader import RunLog  # noqa: E402
 
 BUSY = "while True: pass"
+
+#: ``--compare``: (name, switch interval s, write-ahead, real-time priorities), each adding one measure.
+STEPS = (("none", 0.005, False, False), ("switch 1 ms", 0.001, False, False),
+         ("+ write-ahead", 0.001, True, False), ("+ SCHED_FIFO", 0.001, True, True))
 
 
 class Timed:
@@ -65,9 +72,14 @@ def _q(values, q: float) -> float:
     return 1e3 * float(np.quantile(values, q)) if len(values) else float("nan")
 
 
-def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str) -> dict[str, float]:
+def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str,
+            step: tuple[str, float, bool, bool] | None = None) -> dict[str, float]:
     clock = SimulatedClock() if fast else MonotonicClock()
-    with build_demo_rig(clock, scenario=demo_scenario(robots), seconds=seconds) as rig:
+    realtime = True if step is None else step[3]
+    with build_demo_rig(clock, scenario=demo_scenario(robots), seconds=seconds, realtime=realtime) as rig:
+        if step is not None:
+            rig.settings = dataclasses.replace(rig.settings, switch_interval=step[1])
+            rig.fleet.config = dataclasses.replace(rig.fleet.config, write_ahead=step[2])
         path = folder / f"loop-{robots}-{tag}.mcap"
         manifest = loop_manifest("bench", rig.settings, rig.parts.vehicle, cameras=[c.name for c in rig.cameras])
         rig.parts.recording = LoopRecording(path, manifest, rig.settings)
@@ -111,10 +123,14 @@ def main() -> None:
                         help="also run in real time beside N CPU-bound processes")
     parser.add_argument("--robots", type=int, nargs="+", default=[7, 30])
     parser.add_argument("--no-fast", action="store_true", help="skip the --fast runs")
+    parser.add_argument("--compare", action="store_true", help="what each measure buys (real time only)")
     args = parser.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="bench-loop-"))
     rows = []
-    for robots in args.robots:
+    for robots in args.robots if args.compare else ():
+        for k, step in enumerate(STEPS):
+            rows.append((robots, step[0], measure(robots, args.seconds, False, folder, f"step{k}", step)))
+    for robots in args.robots if not args.compare else ():
         rows.append((robots, "real time", measure(robots, args.seconds, False, folder, "rt")))
         if args.busy:
             hogs = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(args.busy)]
@@ -127,13 +143,13 @@ def main() -> None:
                     h.wait()
         if not args.no_fast:
             rows.append((robots, "fast", measure(robots, args.seconds, True, folder, "fast")))
-    print(f"{'robots':>6} {'clock':>9} {'world':>7} | {'render':>6} {'wait':>6} {'vision':>6} {'control':>7} "
+    print(f"{'robots':>6} {'clock':>13} {'world':>7} | {'render':>6} {'wait':>6} {'vision':>6} {'control':>7} "
           f"{'driver':>6} {'record':>6} ms/tick | {'lat med':>7} {'p99':>6} | {'cap med':>7} {'p99':>6} ms | "
           f"{'lab CPU':>7} | {'speed':>6} | {'jitter robot med':>16} {'p99':>6} {'send p99':>8} ms | misses  E/d^2")
     for robots, clock, m in rows:
         rt = clock != "fast"
         nan = float("nan")
-        print(f"{robots:>6} {clock:>9} {m['world']:>7} | {m['render_ms']:6.2f} {m['wait_ms']:6.2f} "
+        print(f"{robots:>6} {clock:>13} {m['world']:>7} | {m['render_ms']:6.2f} {m['wait_ms']:6.2f} "
               f"{m['vision_ms']:6.2f} {m['control_ms']:7.2f} {m['driver_ms']:6.2f} {m['recording_ms']:6.2f}         | "
               f"{m['lat_med_ms']:7.2f} {m['lat_p99_ms']:6.2f} | {m['cap_med_ms']:7.2f} {m['cap_p99_ms']:6.2f}    | "
               f"{100 * m['cpu_share'] if rt else nan:6.1f}% | {m['sim_s'] / m['wall_s']:5.1f}x | "
