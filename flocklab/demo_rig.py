@@ -19,34 +19,33 @@ camera that stops delivering, a robot occluded in both cameras (a disc held over
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from calibration.camera import CameraModel
 from flocklab import scenario as scen
 from flocklab.clock import Clock, SimulatedClock
-from flocklab.loop import DryLink, LabParts, LoopSettings
-from flocklab.scenes import table_bounds
+from flocklab.loop import DryLink, LabParts, LoopSettings, RobotLink
+from flocklab.scenes import table_bounds, table_cameras, table_for
 from robots.emulator_config import EmulatorConfig
 from robots.emulator_fleet import EmulatorFleet
 from robots.fleet import Fleet, FleetConfig
 from robots.khepera import KheperaConfig
+from robots.simulated import SimulatedFleet
 from robots.world import EmulatedWorld
 from vision.degrade import Degradations
 from vision.frames import Frame
-from vision.markers import default_markers
+from vision.markers import MarkerConfig, default_markers
 from vision.render import Renderer
-from vision.rig import synthetic_rig
 from vision.scene import Occluder, Scene
 from vision.synthetic_sources import synthetic_sources
 from vision.tracker import Tracker, TrackerConfig
 
-#: Table of the 7-robot demo, (length along X, width along Y), m; larger fleets get a larger one.
-BASE_TABLE_M = (1.6, 1.0)
-BASE_ROBOTS = 7
+#: The kinds of robots a rig drives: emulated Khepera IIs on ptys, or robots moved by the model.
+ROBOT_KINDS = ("emulated", "simulated")
 
 
 @dataclass(frozen=True)
@@ -89,12 +88,6 @@ class _Camera:
         self.source.close()
 
 
-def table_for(robots: int) -> tuple[float, float]:
-    """The demo table for ``robots`` robots: the 7-robot table grown so the area per robot stays."""
-    grow = max(1.0, math.sqrt(robots / BASE_ROBOTS))
-    return (BASE_TABLE_M[0] * grow, BASE_TABLE_M[1] * grow)
-
-
 @dataclass
 class DemoRig:
     """The assembled demo; ``with`` it to start and end every emulator, pty and thread.
@@ -106,9 +99,13 @@ class DemoRig:
     scenario:
         The scenario the mission, the controller and the start come from.
     world, emulators, fleet:
-        The emulated world, the emulated robots (pty side) and the driver (``None`` in a dry run).
+        The world, the emulated robots (pty side; ``None`` for simulated robots) and the robots'
+        link: the driver's :class:`robots.Fleet` or a :class:`robots.simulated.SimulatedFleet`
+        (``None`` in a dry run).
     cameras:
         The synthetic cameras' models.
+    table:
+        The table they see, ``(length along X, width along Y)``, metres.
     faults:
         The fault schedule.
     """
@@ -117,8 +114,8 @@ class DemoRig:
     settings: LoopSettings
     scenario: scen.Scenario
     world: EmulatedWorld
-    emulators: EmulatorFleet
-    fleet: Fleet | None
+    emulators: EmulatorFleet | None
+    fleet: Fleet | SimulatedFleet | None
     cameras: tuple[Any, ...]
     markers: Any
     table: tuple[float, float]
@@ -139,7 +136,8 @@ class DemoRig:
             if self.fleet is not None:
                 self.fleet.close()
         finally:
-            self.emulators.stop()
+            if self.emulators is not None:
+                self.emulators.stop()
             for cam in self._wrapped:
                 cam.close()
 
@@ -155,7 +153,7 @@ class DemoRig:
         occluders = []
         for f in self.faults:
             on = f.active(t)
-            if f.kind == "link":
+            if f.kind == "link" and self.emulators is not None:
                 emu = self.emulators[f.target]
                 if on and f.target not in self._links_down:
                     emu.lose_link()
@@ -204,13 +202,21 @@ def build_demo_rig(
     faults: Sequence[DemoFault] = (),
     degradations: Degradations | None = None,
     stale_after: float = 0.25,
+    robots: str = "emulated",
+    robot_ids: Sequence[int] | None = None,
+    markers: MarkerConfig | None = None,
+    cameras: Sequence[CameraModel] | None = None,
+    table: tuple[float, float] | None = None,
+    fleet_config: FleetConfig | None = None,
+    vision_period: float = 0.1,
+    command_period: float = 0.08,
 ) -> DemoRig:
     """Assemble the demo (the emulators are started, the driver's ports open).
 
     Parameters
     ----------
     clock:
-        The loop's clock; on a :class:`flocklab.clock.SimulatedClock` the emulated world lives on it.
+        The loop's clock; on a :class:`flocklab.clock.SimulatedClock` the world lives on it.
     scenario:
         Mission, controller, vehicle and random start (default :func:`demo_scenario`).
     seconds:
@@ -220,20 +226,51 @@ def build_demo_rig(
     frames_every:
         Record the camera frames every this many vision ticks.
     faults:
-        The fault schedule.
+        The fault schedule (``"link"`` faults need emulated robots).
     degradations:
         What the synthetic cameras do to their images (default: none).
     stale_after:
         Seconds after which a robot not seen is stopped.
+    robots:
+        ``"emulated"`` (Khepera II emulators on pseudo-terminals, through the real driver) or
+        ``"simulated"`` (:class:`robots.simulated.SimulatedFleet`: the model moves them, no link).
+    robot_ids:
+        Marker ids of the robots in link order (default ``1..N``); ``markers`` must hold them.
+    markers:
+        What the robots wear (default: the built-in set for the largest id).
+    cameras:
+        The synthetic cameras' calibrations, world poses included (default: ``cam0`` and ``cam1``
+        of :func:`flocklab.scenes.table_cameras` over the table).
+    table:
+        The table the cameras render, ``(length along X, width along Y)``, metres (default:
+        :func:`flocklab.scenes.table_for` the number of robots).
+    fleet_config:
+        The driver's settings (serial framing, timeouts, watchdog, lost-after) of emulated robots;
+        default :class:`robots.FleetConfig` over the scenario's robot model. On a simulated clock
+        the watchdog is raised to 600 s: wall time there is not run time.
+    vision_period, command_period:
+        The loop's periods, s.
     """
     sc = scenario if scenario is not None else demo_scenario()
     n = sc.agents
-    if not 1 <= n <= 30:
-        raise ValueError(f"demo: 1..30 robots (the built-in markers), got {n}")
+    if robots not in ROBOT_KINDS:
+        raise ValueError(f"demo rig: robots must be one of {ROBOT_KINDS}, got {robots!r}")
+    ids = tuple(range(1, n + 1)) if robot_ids is None else tuple(int(i) for i in robot_ids)
+    if len(ids) != n:
+        raise ValueError(f"demo rig: {len(ids)} robot ids for the scenario's {n} robots")
+    if markers is None:
+        if max(ids) > 30:
+            raise ValueError(f"demo rig: the built-in markers have ids 1..30, got robot id {max(ids)} (give markers)")
+        markers = default_markers(max(ids))
+    missing = sorted(set(ids) - set(markers.ids.tolist()))
+    if missing:
+        raise ValueError(f"demo rig: no marker for robot ids {missing}")
+    if any(f.kind == "link" for f in faults) and robots != "emulated":
+        raise ValueError("demo rig: link faults need emulated robots")
     model = sc.robot
     rng = np.random.default_rng(sc.seed)
     positions, headings = sc.start(rng)
-    table = table_for(n)
+    table = table_for(n) if table is None else (float(table[0]), float(table[1]))
     simulated = isinstance(clock, SimulatedClock)
     offset = [0.0]
     # On a simulated clock the world reads half a 10 ms tick ahead once it has started, so its
@@ -241,17 +278,22 @@ def build_demo_rig(
     world = EmulatedWorld(model=model, clock=lambda: clock.now() + offset[0])
     offset[0] = 0.5 * model.speed_period_s if simulated else 0.0
     poses = np.column_stack([positions, headings]).tolist()
-    emulators = EmulatorFleet(n, world=world, poses=poses, config=EmulatorConfig(model=model, seed=sc.seed))
-    emulators.start()
-    fleet = None
+    emulator = EmulatorConfig(model=model, seed=sc.seed)
+    emulators = None
+    fleet: Fleet | SimulatedFleet | None = None
+    if robots == "emulated":
+        emulators = EmulatorFleet(n, world=world, poses=poses, config=emulator)
+        emulators.start()
     try:
-        if not dry_run:
-            fleet = Fleet(emulators.paths, FleetConfig(
-                robot=KheperaConfig(model=model), period=0.08,
-                watchdog_timeout=600.0 if simulated else 0.5, lost_after=1.0))
-        markers = default_markers(n)
-        ids = tuple(int(i) for i in markers.ids)
-        cameras = synthetic_rig(table=table, height=2.0 * max(1.0, table[0] / BASE_TABLE_M[0]))
+        if robots == "simulated":
+            fleet = SimulatedFleet(world, poses, config=emulator)
+        elif not dry_run:
+            config = fleet_config if fleet_config is not None else FleetConfig(
+                robot=KheperaConfig(model=model), period=command_period)
+            if simulated:
+                config = replace(config, watchdog_timeout=max(config.watchdog_timeout, 600.0))
+            fleet = Fleet(emulators.paths, config)  # type: ignore[union-attr]
+        cameras = tuple(cameras) if cameras is not None else table_cameras(table)
         renderer = Renderer(markers, table=table, rng=sc.seed)
         start = Scene(0.0, np.asarray(ids), positions, headings)
         for cam in cameras:  # builds the renderer's per-camera floor now, not in the first tick
@@ -261,6 +303,7 @@ def build_demo_rig(
             robot_ids=ids, nsb=sc.nsb_params(), rendezvous=mission.rendezvous,
             obstacles=mission.obstacles if sc.obstacles else None,
             obstacle_radii=tuple(ob.radius for ob in sc.obstacles) or None,
+            vision_period=vision_period, command_period=command_period,
             duration=seconds, dry_run=dry_run, frames_every=frames_every, stale_after=stale_after,
             convergence_threshold=sc.convergence_threshold, collision_distance=model.diameter_m,
             name=f"demo-{sc.name}", seed=sc.seed)
@@ -269,12 +312,13 @@ def build_demo_rig(
         sources = synthetic_sources(renderer, cameras, rig.scenes(clock), degradations, rng=sc.seed)
         rig._wrapped = [_Camera(s) for s in sources]
         tracker = Tracker(cameras, markers, TrackerConfig(period_s=settings.vision_period))
-        rig.parts = LabParts(sources=rig._wrapped, tracker=tracker, vehicle=sc.make_vehicle(),
-                             link=fleet if fleet is not None else DryLink(n), truth=rig.truth,
-                             on_vision=rig.on_vision)
+        link: RobotLink = DryLink(n) if dry_run or fleet is None else fleet
+        rig.parts = LabParts(sources=rig._wrapped, tracker=tracker, vehicle=sc.make_vehicle(), link=link,
+                             truth=rig.truth, on_vision=rig.on_vision)
         return rig
     except BaseException:
         if fleet is not None:
             fleet.close()
-        emulators.stop()
+        if emulators is not None:
+            emulators.stop()
         raise

@@ -51,6 +51,7 @@ __all__ = [
     "RobotSpec",
     "StartSpec",
     "ViewerSpec",
+    "plain_data",
 ]
 
 CAMERA_SOURCES = ("device", "file", "synthetic")
@@ -261,6 +262,9 @@ class Experiment:
         The controller and the mission: rendez-vous point (m) and its velocity (m/s), or ``None``.
     rates, start:
         Loop periods; the start of emulated or simulated robots.
+    table:
+        ``(length along X, width along Y)`` of the table the synthetic cameras render, metres,
+        centred on the world origin (``None`` unless the cameras are synthetic).
     link, fleet:
         The driver's settings (serial framing, timeouts, the robot model with its limits) and the
         fleet's (command period, watchdog, lost-after, stop timeout).
@@ -283,6 +287,7 @@ class Experiment:
     obstacles: tuple[ObstacleSpec, ...] = ()
     rates: Rates = field(default_factory=Rates)
     start: StartSpec = field(default_factory=StartSpec)
+    table: tuple[float, float] | None = None
     link: KheperaConfig = field(default_factory=KheperaConfig)
     fleet: FleetConfig = field(default_factory=FleetConfig)
     recording: RecordingSpec = field(default_factory=RecordingSpec)
@@ -329,7 +334,7 @@ class Experiment:
     def to_dict(self) -> dict[str, Any]:
         """The experiment as JSON data (paths as strings; the loaded calibrations and markers,
         which are files of their own, left out), for a recording's manifest."""
-        return _plain(self)
+        return plain_data(self)
 
     def describe(self, *, record: Path | None = None) -> str:
         """What would run, for ``flocklab run --check`` (several lines)."""
@@ -338,15 +343,18 @@ class Experiment:
                  f"  duration {'until Ctrl-C' if self.duration is None else f'{self.duration:g} s'}, seed {self.seed}",
                  f"  cameras ({len(self.cameras)}):"]
         lines += [f"    {cam.describe()}" for cam in self.cameras]
+        if self.table is not None:
+            lines.append(f"  table {self.table[0]:g} m x {self.table[1]:g} m (synthetic frames)")
         lines.append(f"  markers: {self.markers_file or 'built-in set'} (ids {', '.join(map(str, self.markers.ids.tolist()))})")
         if self.robot_kind == "port":
             lines.append(f"  robots ({len(self.robots)}, on serial ports):")
             lines += [f"    {r.describe()}" for r in self.robots]
         else:
             lines.append(f"  robots ({len(self.robots)}, {self.robot_kind}): ids {', '.join(map(str, self.robot_ids.tolist()))}")
-        if self.robot_kind == "port":
+        if self.robot_kind != "simulated":
             s = self.link.serial
-            lines.append(f"  serial {s.baudrate} {s.bytesize}{s.parity}{s.stopbits}, reply timeout {self.link.reply_timeout:g} s")
+            lines.append(f"  serial {s.baudrate} {s.bytesize}{s.parity}{s.stopbits}, reply timeout {self.link.reply_timeout:g} s, "
+                         f"watchdog {self.fleet.watchdog_timeout:g} s, lost after {self.fleet.lost_after:g} s")
         gains = (f"lambda_lattice {c.nsb.lambda_lattice:g}, lambda_rendezvous {c.nsb.lambda_rendezvous:g}, "
                  f"lambda_obstacle {c.nsb.lambda_obstacle:g}") if c.kind == "nsb" else f"c1 {c.olfati.c1:g}"
         lines.append(f"  controller {c.kind}: d {c.d:g} m, r {c.r:g} m, {gains}; heading {c.heading.value}")
@@ -365,9 +373,10 @@ class Experiment:
         return "\n".join(lines)
 
 
-def _plain(value: Any) -> Any:
+def plain_data(value: Any) -> Any:
+    """Dataclasses (their compared fields), paths, enums and bytes of a configuration as JSON data."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value) if f.compare}
+        return {f.name: plain_data(getattr(value, f.name)) for f in dataclasses.fields(value) if f.compare}
     if isinstance(value, HeadingMode):
         return value.value
     if isinstance(value, Path):
@@ -375,5 +384,5 @@ def _plain(value: Any) -> Any:
     if isinstance(value, bytes):
         return value.decode("ascii")
     if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
+        return [plain_data(v) for v in value]
     return value

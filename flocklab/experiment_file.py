@@ -43,6 +43,7 @@ from flocklab.experiment import (
     StartSpec,
     ViewerSpec,
 )
+from flocklab.scenes import table_cameras, table_for
 from flocklab.toml_fields import (
     MISSING,
     ROBOT_FIELDS,
@@ -65,11 +66,11 @@ from robots.transport import SerialSettings
 from vision.errors import MarkerConfigError, VisionError
 from vision.marker_files import load_markers
 from vision.markers import MarkerConfig, default_markers
-from vision.rig import synthetic_rig
+from vision.render import MAX_TABLE_M
 
 __all__ = ["builtin_experiments", "experiment_from_mapping", "load_experiment"]
 
-_TOP = {"experiment", "cameras", "markers", "robots", "start", "controller", "rendezvous", "obstacles",
+_TOP = {"experiment", "cameras", "markers", "robots", "start", "table", "controller", "rendezvous", "obstacles",
         "rates", "limits", "serial", "link", "guardian", "recording", "viewer"}
 _CAMERA = {"name", "device", "file", "synthetic", "calibration", "exposure", "white_balance",
            "exposure_s", "latency_s"}
@@ -149,7 +150,12 @@ def _build(data: Mapping[str, Any], path: Path) -> Experiment:
     rates = _rates(table(data, "rates", {"vision", "commands", "stale_after"}))
     robots = _robots(data.get("robots", []))
     kind = robots[0].kind
-    cameras = _cameras(data.get("cameras", []), base, kind)
+    arena = _table(table(data, "table", {"size"}), len(robots))
+    cameras = _cameras(data.get("cameras", []), base, kind, arena)
+    if cameras[0].source != "synthetic":
+        if "table" in data:
+            raise ConfigError("field 'table' applies to synthetic cameras only (real cameras see the real table)")
+        arena = None
     markers_file, markers = _markers(table(data, "markers", {"file", "builtin"}), base, robots)
     controller = _controller(data.get("controller", {}), rates)
     rendezvous, velocity = _rendezvous(table(data, "rendezvous", {"position", "velocity"}))
@@ -157,6 +163,11 @@ def _build(data: Mapping[str, Any], path: Path) -> Experiment:
     if "start" in data and kind == "port":
         raise ConfigError("field 'start' applies to emulated or simulated robots only (real robots start where they stand)")
     start = _start(table(data, "start", {"side", "centre", "min_spacing", "reach"}), len(robots), controller.r)
+    if arena is not None and kind != "port":
+        for axis in (0, 1):
+            if abs(start.centre[axis]) + start.side / 2 > arena[axis] / 2:
+                raise _fail("start.side", start.side, f"with start.centre = {list(start.centre)} reaches beyond the "
+                            f"table ({arena[0]:g} m x {arena[1]:g} m, table.size)")
     limits = table(data, "limits", ROBOT_FIELDS | {"saturation"})
     model = robot_model(limits, "limits.")
     if "saturation" in limits:
@@ -171,7 +182,7 @@ def _build(data: Mapping[str, Any], path: Path) -> Experiment:
         path=path, name=name, description=get(head, "description", str, "", prefix="experiment."),
         seed=seed, duration=duration, cameras=cameras, markers=markers, markers_file=markers_file,
         robots=robots, controller=controller, rendezvous=rendezvous, rendezvous_velocity=velocity,
-        obstacles=obstacles, rates=rates, start=start, link=link, fleet=fleet,
+        obstacles=obstacles, rates=rates, start=start, table=arena, link=link, fleet=fleet,
         recording=_recording(table(data, "recording", {"path", "frames_every", "overwrite"})),
         viewer=_viewer(table(data, "viewer", {"save", "spawn", "serve", "host", "port"})),
     )
@@ -229,8 +240,16 @@ def _robots(items: Any) -> tuple[RobotSpec, ...]:
 # -- cameras and markers ---------------------------------------------------------------------------
 
 
-def _cameras(items: Any, base: Path, robot_kind: str) -> tuple[CameraSpec, ...]:
-    rig = {c.name: c for c in synthetic_rig()}
+def _table(values: Mapping[str, Any], n: int) -> tuple[float, float]:
+    """The synthetic table, metres (default: the demo's table for ``n`` robots)."""
+    size = vector(values, "size", "table.", table_for(n))
+    if len(size) != 2 or not all(0 < v <= MAX_TABLE_M for v in size):
+        raise _fail("table.size", list(size), f"must be 2 lengths (along X, along Y) in (0, {MAX_TABLE_M:g}] m")
+    return (float(size[0]), float(size[1]))
+
+
+def _cameras(items: Any, base: Path, robot_kind: str, arena: tuple[float, float]) -> tuple[CameraSpec, ...]:
+    rig = {c.name: c for c in table_cameras(arena)}
     cameras: list[CameraSpec] = []
     for k, prefix, item in tables(items, "cameras", _CAMERA, at_least_one="camera"):
         ways = [key for key in CAMERA_SOURCES if key in item]

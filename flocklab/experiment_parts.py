@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from typing import Any
 
 from flocklab.experiment import CameraSpec, Experiment, ExperimentError
 from flocklab.loop import LoopSettings
@@ -18,7 +19,7 @@ from flocklab.scenario import Obstacle as ScenarioObstacle
 from flocklab.scenario import Scenario
 from vision.sources import FrameSource, ImageFolderSource, OpenCVDeviceSource, ReplaySource, VideoFileSource
 
-__all__ = ["Missing", "demo_scenario_of", "loop_settings", "open_camera", "probe"]
+__all__ = ["Missing", "demo_scenario_of", "loop_settings", "open_camera", "probe", "rig_options"]
 
 
 def loop_settings(exp: Experiment, *, dry_run: bool = False, duration: float | None = None) -> LoopSettings:
@@ -91,23 +92,10 @@ def probe(exp: Experiment) -> list[Missing]:
 
 
 def demo_scenario_of(exp: Experiment) -> Scenario:
-    """The scenario :func:`flocklab.demo_rig.build_demo_rig` assembles an emulated experiment from:
-    its robots, start, controller, heading controller, mission and robot model.
-
-    Raises
-    ------
-    ExperimentError
-        For what the demo rig does not honour yet (robot ids other than ``1..N``, synthetic
-        cameras with calibration files of their own), naming the file and the field.
-    """
+    """The scenario :func:`flocklab.demo_rig.build_demo_rig` assembles an emulated or simulated
+    experiment from: its robots, start, controller, heading controller, mission and robot model
+    (the cameras, table, markers and link settings go to the rig as options: :func:`rig_options`)."""
     n = len(exp.robots)
-    if exp.robot_ids.tolist() != list(range(1, n + 1)):
-        raise ExperimentError(f"{exp.path}: field 'robots': emulated robots must have ids 1..{n} in order "
-                              f"(the demo rig's marker set), got {exp.robot_ids.tolist()}")
-    for k, cam in enumerate(exp.cameras):
-        if cam.calibration is not None:
-            raise ExperimentError(f"{exp.path}: field 'cameras[{k}].calibration': synthetic cameras use the "
-                                  "demo rig's cameras; a calibration file of their own is not supported yet")
     c = exp.controller
     margin = exp.obstacles[0].margin if exp.obstacles else 0.08
     return Scenario(
@@ -119,3 +107,16 @@ def demo_scenario_of(exp: Experiment) -> Scenario:
         obstacle_margin=margin if margin > 0 else 1e-9, heading=c.heading, look_ahead=c.look_ahead,
         heading_gain=c.heading_gain, dither=c.dither, robot=exp.model, nsb=c.nsb,
     )
+
+
+def rig_options(exp: Experiment) -> dict[str, Any]:
+    """The keyword options of :func:`flocklab.demo_rig.build_demo_rig` that carry the file's own
+    settings: robot kind and ids, markers, the synthetic cameras' calibrations, the table, the
+    driver's serial and link settings, the loop's periods and the stale age."""
+    if exp.robot_kind == "port" or any(cam.source != "synthetic" for cam in exp.cameras):
+        raise ExperimentError(f"{exp.path}: field 'robots': the demo rig runs emulated or simulated robots "
+                              "seen by synthetic cameras")
+    return {"robots": exp.robot_kind, "robot_ids": tuple(int(i) for i in exp.robot_ids), "markers": exp.markers,
+            "cameras": tuple(cam.model for cam in exp.cameras), "table": exp.table, "fleet_config": exp.fleet,
+            "vision_period": exp.rates.vision, "command_period": exp.rates.commands,
+            "stale_after": exp.rates.stale_after}

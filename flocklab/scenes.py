@@ -16,16 +16,41 @@ is centred on the world origin with its long side along ``X``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 
 import numpy as np
 
+from calibration.camera import CameraModel
 from control.placement import random_headings, random_start
 from vision.motion import random_motion
+from vision.rig import synthetic_rig
 from vision.scene import Scene
 
 #: The synthetic table, ``(length along X, width along Y)``, metres.
 TABLE_M = (1.6, 1.0)
+
+#: Robots the synthetic table :data:`TABLE_M` is sized for; larger fleets get a larger table.
+TABLE_ROBOTS = 7
+
+
+def table_for(robots: int) -> tuple[float, float]:
+    """The synthetic table for ``robots`` robots: :data:`TABLE_M` grown so the area per robot stays
+    that of :data:`TABLE_ROBOTS` robots, metres.
+
+    >>> table_for(7), [round(x, 3) for x in table_for(28)]
+    ((1.6, 1.0), [3.2, 2.0])
+    """
+    grow = max(1.0, math.sqrt(robots / TABLE_ROBOTS))
+    return (TABLE_M[0] * grow, TABLE_M[1] * grow)
+
+
+def table_cameras(table: Sequence[float]) -> tuple[CameraModel, CameraModel]:
+    """The built-in synthetic cameras ``cam0`` and ``cam1`` over ``table`` (metres): the
+    :func:`vision.rig.synthetic_rig` preset, 2 m up over the 1.6 m table and raised in proportion
+    over a longer one (so a robot keeps its size in pixels)."""
+    length, width = float(table[0]), float(table[1])
+    return synthetic_rig(table=(length, width), height=2.0 * max(1.0, length / TABLE_M[0]))
 
 
 def table_bounds(table: Sequence[float] = TABLE_M) -> tuple[float, float, float, float]:

@@ -30,6 +30,7 @@ _HOMES = {
     "WorldConfig": "robots.world",
     "EmulatorConfig": "robots.emulator_config",
     "EmulatorFleet": "robots.emulator_fleet",
+    "SimulatedFleet": "robots.simulated",
     "KheperaEmulator": "robots.emulator",
     "RobotError": "robots.errors",
     "RobotConfigError": "robots.errors",

@@ -26,9 +26,9 @@ from calibration.files import format_camera
 from control.errors import ConfigError
 from flocklab.cli import CliError
 from flocklab.clock import MonotonicClock, SimulatedClock
-from flocklab.experiment import Experiment
+from flocklab.experiment import Experiment, plain_data
 from flocklab.experiment_file import builtin_experiments, load_experiment
-from flocklab.experiment_parts import demo_scenario_of, loop_settings, open_camera, probe
+from flocklab.experiment_parts import demo_scenario_of, loop_settings, open_camera, probe, rig_options
 from flocklab.loop import DryLink, LabParts, LoopSettings, LoopSummary, run_loop
 from flocklab.loop_record import LoopRecording, loop_manifest
 from flocklab.viewer_options import add_viewer_options, live_view, viewer_target
@@ -74,11 +74,9 @@ def _load(args: argparse.Namespace) -> Experiment:
     if exp.controller.kind != "nsb":
         raise CliError(f"{exp.path}: field 'controller.kind' = {exp.controller.kind!r}: the lab loop runs "
                        "'nsb' only ('olfati' runs in flocklab sim)")
-    if exp.robot_kind == "simulated":
-        raise CliError(f"{exp.path}: field 'robots': simulated robots are not supported by flocklab run yet "
-                       "(use emulated = true, or flocklab sim)")
-    if args.fast and exp.robot_kind != "emulated":
-        raise CliError(f"--fast: only emulated robots can run on a simulated clock ({exp.path} drives robots on ports)")
+    if args.fast and exp.robot_kind == "port":
+        raise CliError(f"--fast: only emulated or simulated robots can run on a simulated clock "
+                       f"({exp.path} drives robots on ports)")
     return exp
 
 
@@ -149,26 +147,22 @@ def run(args: argparse.Namespace) -> int:
 
 def _build(stack: ExitStack, args: argparse.Namespace, exp: Experiment) -> tuple[LabParts, LoopSettings, Any, Any]:
     """Parts, settings, clock and arena bounds (or None) of the experiment."""
-    if exp.robot_kind == "emulated":
+    if exp.robot_kind != "port":
         from flocklab.demo_rig import build_demo_rig
         from flocklab.scenes import table_bounds
 
         clock = SimulatedClock() if args.fast else MonotonicClock()
-        try:
-            scenario = demo_scenario_of(exp)
-        except ConfigError as exc:
-            raise CliError(str(exc)) from None
         duration = args.duration if args.duration is not None else exp.duration
         try:
-            rig = build_demo_rig(clock, scenario=scenario, seconds=duration, dry_run=args.dry_run,
-                                 frames_every=exp.recording.frames_every or None,
-                                 stale_after=exp.rates.stale_after)
+            rig = build_demo_rig(clock, scenario=demo_scenario_of(exp), seconds=duration, dry_run=args.dry_run,
+                                 frames_every=exp.recording.frames_every or None, **rig_options(exp))
         except RobotError as exc:
-            raise CliError(f"emulated robots: {exc}", 1) from None
+            raise CliError(f"{exp.robot_kind} robots: {exc}", 1) from None
+        except VisionError as exc:
+            raise CliError(f"{exp.path}: cameras/table: {exc}") from None
         stack.callback(rig.close)
-        # The experiment's own settings (periods, per-obstacle margins) over the rig's defaults.
-        settings = dataclasses.replace(loop_settings(exp, dry_run=args.dry_run, duration=duration),
-                                       robot_ids=rig.settings.robot_ids)
+        # The experiment's own settings (per-obstacle margins, name) over the rig's defaults.
+        settings = loop_settings(exp, dry_run=args.dry_run, duration=duration)
         return rig.parts, settings, clock, table_bounds(rig.table)
     from robots.fleet import Fleet
     from vision.tracker import Tracker, TrackerConfig
@@ -204,7 +198,9 @@ def _recorder(args: argparse.Namespace, exp: Experiment, path: Path, settings: L
         "run", settings, parts.vehicle, cameras=cameras,
         calibration={cam.name: format_camera(cam) for cam in parts.tracker.cameras},
         markers=markers_to_dict(parts.tracker.markers),
-        extra={"experiment": exp.to_dict(), "dry_run": args.dry_run, "fast": args.fast},
+        extra={"experiment": exp.to_dict(), "dry_run": args.dry_run, "fast": args.fast,
+               "link": {"kind": type(parts.link).__name__, "config": plain_data(getattr(parts.link, "config", None))},
+               "table": None if bounds is None else list(bounds)},
         seeds={"start": exp.seed}, argv=sys.argv)
     try:
         return LoopRecording(path, manifest, settings, overwrite=args.overwrite or exp.recording.overwrite, bounds=bounds)
