@@ -57,12 +57,13 @@ def open_camera(cam: CameraSpec, *, period: float) -> FrameSource:
 @dataclass(frozen=True)
 class Missing:
     """A device or port of the experiment that is not there: what (``camera`` or ``robot``), its
-    name or id, the path, and why."""
+    name or id, the path, why, and the file's field that names it."""
 
     what: str
     name: str
     path: str
     reason: str
+    field: str = ""
 
     def __str__(self) -> str:
         return f"{self.what} {self.name}: {self.path} {self.reason}"
@@ -73,20 +74,21 @@ def _device_path(device: int | str) -> str:
 
 
 def probe(exp: Experiment) -> list[Missing]:
-    """Devices and ports that do not exist (without opening anything; pyserial URLs are not probed)."""
+    """Camera devices and robot ports that do not exist (without opening anything; URLs are not probed)."""
     missing = []
-    for cam in exp.cameras:
+    for k, cam in enumerate(exp.cameras):
         if cam.source == "device" and cam.device is not None:
             path = _device_path(cam.device)
-            if path.startswith("/dev/") and not os.path.exists(path):
-                missing.append(Missing("camera", cam.name, path, "does not exist"))
-    for robot in exp.robots:
+            if "://" not in path and not os.path.exists(path):  # URLs are not probed
+                missing.append(Missing("camera", cam.name, path, "does not exist", f"cameras[{k}].device"))
+    for k, robot in enumerate(exp.robots):
         if robot.port is None or "://" in robot.port:
             continue
+        field = f"robots[{k}].port"
         if not os.path.exists(robot.port):
-            missing.append(Missing("robot", str(robot.id), robot.port, "does not exist"))
+            missing.append(Missing("robot", str(robot.id), robot.port, "does not exist", field))
         elif not os.access(robot.port, os.R_OK | os.W_OK):
-            missing.append(Missing("robot", str(robot.id), robot.port, "is not readable and writable by this user"))
+            missing.append(Missing("robot", str(robot.id), robot.port, "is not readable and writable by this user", field))
     return missing
 
 

@@ -168,12 +168,17 @@ def _build(stack: ExitStack, args: argparse.Namespace, exp: Experiment) -> tuple
     from vision.tracker import Tracker, TrackerConfig
 
     settings = loop_settings(exp, dry_run=args.dry_run, duration=args.duration)
+    # Nothing opens, nothing moves while a camera device or a robot port is missing.
+    missing = [m for m in probe(exp) if m.what == "camera" or not args.dry_run]
+    if missing:
+        raise CliError(f"{exp.path}: " + "; ".join(f"field '{m.field}': {m}" for m in missing), 1)
     sources = []
-    for cam in exp.cameras:
+    for k, cam in enumerate(exp.cameras):
         try:
             source = open_camera(cam, period=exp.rates.vision)
         except SourceError as exc:
-            raise CliError(f"camera {cam.name}: {exc}", 1) from None
+            where = f"cameras[{k}].{'device' if cam.source == 'device' else 'file'}"
+            raise CliError(f"{exp.path}: field '{where}': camera {cam.name}: {exc}", 1) from None
         stack.callback(source.close)
         sources.append(source)
     try:
