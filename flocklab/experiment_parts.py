@@ -3,8 +3,9 @@ frame sources for the cameras, the tracker, the vehicle, the robots' link.
 
 Cameras on devices and files open through :mod:`vision.sources`; robots on ports through
 :class:`robots.Fleet`. Emulated and simulated robots with synthetic cameras come from the demo rig
-(:mod:`flocklab.demo_rig`). :func:`probe` says, before anything opens, which devices and ports
-are missing.
+(:mod:`flocklab.demo_rig`), built from :func:`demo_scenario_of` with the file's own cameras, table,
+markers, ids and link settings (:func:`rig_options`). :func:`probe` says, before anything opens,
+which devices and ports are missing.
 """
 
 from __future__ import annotations

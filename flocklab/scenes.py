@@ -38,6 +38,7 @@ def table_for(robots: int) -> tuple[float, float]:
     """The synthetic table for ``robots`` robots: :data:`TABLE_M` grown so the area per robot stays
     that of :data:`TABLE_ROBOTS` robots, metres.
 
+    >>> from flocklab.scenes import table_for
     >>> table_for(7), [round(x, 3) for x in table_for(28)]
     ((1.6, 1.0), [3.2, 2.0])
     """

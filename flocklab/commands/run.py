@@ -3,8 +3,9 @@
 The file (a path, or a built-in name such as ``demo-7`` or ``lab-7``) is loaded and validated
 before anything opens. ``--check`` stops there and prints what would run, and which camera devices
 and robot ports are missing (exit 1 if any). Otherwise the parts are built (cameras on devices or
-files, :class:`robots.Fleet` on the ports; emulated robots and synthetic cameras through the demo
-rig), :func:`flocklab.loop.run_loop` runs until the duration or Ctrl-C, every robot is stopped and
+files, :class:`robots.Fleet` on the ports; emulated or simulated robots and synthetic cameras
+through the demo rig, with the file's cameras, table, markers and link settings),
+:func:`flocklab.loop.run_loop` runs until the duration or Ctrl-C, every robot is stopped and
 the recording closed; a summary (``--json``: one JSON object) ends the output.
 
 Exit codes: 0 done, 2 a bad file or option (the message names the file and the field, or the
