@@ -41,6 +41,19 @@ _FAR_M = 1.0e6
 _BOUND_SAMPLES = 24
 
 
+def unit_ring(samples: int) -> np.ndarray:
+    """``(samples, 2)`` points of the unit circle from angle 0, evenly spaced (read-only, cached)."""
+    return _unit_ring(int(samples))
+
+
+@lru_cache(maxsize=8)
+def _unit_ring(samples: int) -> np.ndarray:
+    ang = np.linspace(0.0, 2 * np.pi, samples, endpoint=False)
+    ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    ring.setflags(write=False)
+    return ring
+
+
 @dataclass(frozen=True, eq=False)
 class CameraRays:
     """Every pixel's ray of one camera, as its floor intersection and that point's derivative.
@@ -183,8 +196,7 @@ class Cylinders:
 def _bounds(camera: CameraModel, xy: np.ndarray, radius: np.ndarray, heights: list[np.ndarray]) -> np.ndarray:
     """``(M, 4)`` int pixel boxes ``[u0, v0, u1, v1)`` holding circles of ``xy, radius`` at ``heights``."""
     m = xy.shape[0]
-    ang = np.linspace(0.0, 2 * np.pi, _BOUND_SAMPLES, endpoint=False)
-    ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    ring = unit_ring(_BOUND_SAMPLES)
     pts = []
     for z in heights:
         p = np.empty((m, _BOUND_SAMPLES, 3))
@@ -231,7 +243,7 @@ def _disc_signed_px(
     dn = np.where(safe, d, 1.0)
     n = np.where(safe[:, None], diff / dn[:, None], np.array([1.0, 0.0]))
     # d(distance)/d(pixel) = n^T J; the inward normal is its opposite.
-    g = np.einsum("pi,pij->pj", n, jac_plane)
+    g = n[:, 0, None] * jac_plane[:, 0, :] + n[:, 1, None] * jac_plane[:, 1, :]
     gn = np.hypot(g[:, 0], g[:, 1])
     gn = np.where(gn > 1e-15, gn, 1e-15)
     s = (radius - d) / gn
@@ -266,7 +278,9 @@ def disc_coverage(
     """
     k = rays.plane_scale(z)
     c = rays.centre[:2]
-    p = c + k[:, None] * (rays.floor[v, u] - c)
+    width = rays.floor.shape[1]
+    pixel = v * width + u  # flat pixel index: np.take is several times faster than [v, u]
+    p = c + k[:, None] * (np.take(rays.floor.reshape(-1, 2), pixel, axis=0) - c)
     d = np.hypot(p[:, 0] - xy[:, 0], p[:, 1] - xy[:, 1])
     if half_diag is None:
         band = np.ones(d.shape, dtype=bool)
@@ -275,7 +289,7 @@ def disc_coverage(
         band = np.abs(d - radius) <= hd
     cov = (d < radius).astype(np.float64)
     if np.any(band):
-        jac = rays.jac[v[band], u[band]] * k[band, None, None]
+        jac = np.take(rays.jac.reshape(-1, 2, 2), pixel[band], axis=0) * k[band, None, None]
         s, gx, gy = _disc_signed_px(p[band], jac, xy[band], radius[band])
         cov[band] = halfplane_coverage(s, gx, gy)
     return cov
@@ -335,8 +349,7 @@ def draw_cylinders(image: np.ndarray, camera: CameraModel, cyl: Cylinders) -> No
     m = cyl.xy.shape[0]
     if m == 0:
         return
-    ang = np.linspace(0.0, 2 * np.pi, _RIM_VERTICES, endpoint=False)
-    ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    ring = unit_ring(_RIM_VERTICES)
     pts = np.empty((2, m, _RIM_VERTICES + 1, 3))
     for i, z in enumerate((cyl.z0, cyl.z1)):
         pts[i, :, :-1, :2] = cyl.xy[:, None, :] + cyl.radius[:, None, None] * ring[None]
@@ -364,8 +377,11 @@ def draw_cylinders(image: np.ndarray, camera: CameraModel, cyl: Cylinders) -> No
     )
     # OpenCV fills a list of polygons in one call: group them by colour (usually one group).
     for colours, shapes in ((cyl.side_bgr[ok], (rims[0], band)), (cyl.top_bgr[ok], (rims[1],))):
-        palette, which = np.unique(colours, axis=0, return_inverse=True)
-        for g, colour in enumerate(palette.tolist()):
-            members = np.flatnonzero(which.ravel() == g)
+        if np.all(colours == colours[0]):  # one colour (robot bodies): no grouping to do
+            groups: list[tuple[list[float], np.ndarray | slice]] = [(colours[0].tolist(), slice(None))]
+        else:
+            palette, which = np.unique(colours, axis=0, return_inverse=True)
+            groups = [(colour, np.flatnonzero(which.ravel() == g)) for g, colour in enumerate(palette.tolist())]
+        for colour, members in groups:
             polys = [p for shape in shapes for p in _polygons(shape[members])]
             cv2.fillPoly(image, polys, colour, lineType=cv2.LINE_AA, shift=_SHIFT)

@@ -46,7 +46,7 @@ from calibration.camera import CameraModel
 from vision.degrade import Degradations, degrade, illumination_gain
 from vision.errors import VisionError
 from vision.markers import MarkerConfig
-from vision.raster import Cylinders, Discs, camera_rays, draw_cylinders, draw_discs
+from vision.raster import Cylinders, Discs, camera_rays, draw_cylinders, draw_discs, unit_ring
 from vision.scene import Distractor, Occluder, Scene
 from vision.truth import FrameTruth
 
@@ -264,8 +264,7 @@ class Renderer:
         centres = np.concatenate([body, heading])
         px = camera.world_to_image(np.column_stack([centres, np.full(2 * n, h)])) if n else np.empty((0, 2))
         # Rim and centre points of every disc: visible when all are inside the image and unhidden.
-        ang = np.linspace(0.0, 2 * np.pi, _RIM_SAMPLES, endpoint=False)
-        ring = np.concatenate([np.zeros((1, 2)), np.stack([np.cos(ang), np.sin(ang)], axis=1)])
+        ring = np.concatenate([np.zeros((1, 2)), unit_ring(_RIM_SAMPLES)])
         radii = np.concatenate([np.full(n, m.body_diameter_m / 2), np.full(n, m.heading_diameter_m / 2)])
         pts2 = centres[:, None, :] + radii[:, None, None] * ring[None]
         pts = np.concatenate([pts2, np.full(pts2.shape[:2] + (1,), h)], axis=2).reshape(-1, 3)
