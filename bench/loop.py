@@ -46,10 +46,10 @@ class Timed:
         setattr(obj, name, timed)
 
 
-def measure(robots: int, seconds: float, fast: bool, folder: Path) -> dict[str, float]:
+def measure(robots: int, seconds: float, fast: bool, folder: Path, kind: str = "emulated") -> dict[str, float]:
     clock = SimulatedClock() if fast else MonotonicClock()
-    with build_demo_rig(clock, scenario=demo_scenario(robots), seconds=seconds) as rig:
-        path = folder / f"loop-{robots}-{'fast' if fast else 'rt'}.mcap"
+    with build_demo_rig(clock, scenario=demo_scenario(robots), seconds=seconds, robots=kind) as rig:
+        path = folder / f"loop-{robots}-{kind}-{'fast' if fast else 'rt'}.mcap"
         manifest = loop_manifest("bench", rig.settings, rig.parts.vehicle, cameras=[c.name for c in rig.cameras])
         rig.parts.recording = LoopRecording(path, manifest, rig.settings)
         render = [Timed(s.source, "read") for s in rig.parts.sources]
@@ -61,12 +61,12 @@ def measure(robots: int, seconds: float, fast: bool, folder: Path) -> dict[str, 
         s = run_loop(rig.parts, rig.settings, clock)
         wall = time.perf_counter() - wall
         arrivals = [np.array([r.t for r in emu.received if r.command is not None and r.command.letter == "D"])
-                    for emu in rig.emulators]
+                    for emu in rig.emulators or ()]
     t = time.perf_counter()
     recontrol_loop(RunLog.open(path))
     control = time.perf_counter() - t
     ticks = max(s.ticks, 1)
-    jitter = np.concatenate([np.abs(np.diff(a[:-1]) - 0.08) for a in arrivals if len(a) > 3])
+    jitter = np.concatenate([np.abs(np.diff(a[:-1]) - 0.08) for a in arrivals if len(a) > 3] or [np.zeros(0)])
     out = {
         "render_ms": 1e3 * sum(r.total for r in render) / ticks,
         "vision_ms": 1e3 * vision.total / ticks, "control_ms": 1e3 * control / ticks,
@@ -90,8 +90,9 @@ def main() -> None:
     folder = Path(tempfile.mkdtemp(prefix="bench-loop-"))
     rows = []
     for robots in (7, 30):
-        for fast in (False, True):
-            rows.append((robots, "fast" if fast else "real time", measure(robots, args.seconds, fast, folder)))
+        for fast, kind in ((False, "emulated"), (True, "emulated"), (True, "simulated")):
+            label = ("fast" if fast else "real time") + (" sim" if kind == "simulated" else "")
+            rows.append((robots, label, measure(robots, args.seconds, fast, folder, kind)))
     print(f"{'robots':>6} {'clock':>9} | {'render':>7} {'vision':>7} {'control':>7} {'driver':>7} {'record':>7} ms/tick"
           f" | {'lat med':>7} {'lat p99':>7} ms | {'lab CPU':>7} | {'speed':>6} | {'jitter p99':>10} | misses  E/d^2")
     for robots, clock, m in rows:
@@ -102,6 +103,7 @@ def main() -> None:
               f"{m['jitter_p99_ms'] if clock == 'real time' else float('nan'):8.2f}ms | {m['misses']:6d}  {m['E']:.4f}")
     print("latency: frame timestamp (scene time, before rendering) to commands ready; includes the rendering.")
     print("lab CPU: tracker + control + driver call + recording, seconds per second of run (one core).")
+    print("fast sim: simulated robots (robots.simulated.SimulatedFleet, no pty) on the simulated clock.")
 
 
 if __name__ == "__main__":
