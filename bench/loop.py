@@ -52,7 +52,8 @@ def measure(robots: int, seconds: float, fast: bool, folder: Path, kind: str = "
         path = folder / f"loop-{robots}-{kind}-{'fast' if fast else 'rt'}.mcap"
         manifest = loop_manifest("bench", rig.settings, rig.parts.vehicle, cameras=[c.name for c in rig.cameras])
         rig.parts.recording = LoopRecording(path, manifest, rig.settings)
-        render = [Timed(s.source, "read") for s in rig.parts.sources]
+        # inline world: the renderer runs in the loop's reads; world process: it reports its own times
+        render = [Timed(s.source, "read") for s in rig.parts.sources] if rig.process is None else []
         vision = Timed(rig.parts.tracker, "process")
         driver = Timed(rig.parts.link, "send_wheel_speeds")
         recording = Timed(rig.parts.recording, "record_tick")
@@ -68,7 +69,7 @@ def measure(robots: int, seconds: float, fast: bool, folder: Path, kind: str = "
     ticks = max(s.ticks, 1)
     jitter = np.concatenate([np.abs(np.diff(a[:-1]) - 0.08) for a in arrivals if len(a) > 3] or [np.zeros(0)])
     out = {
-        "render_ms": 1e3 * sum(r.total for r in render) / ticks,
+        "render_ms": 1e3 * (sum(r.total for r in render) if rig.process is None else sum(rig.process.render_s)) / ticks,
         "vision_ms": 1e3 * vision.total / ticks, "control_ms": 1e3 * control / ticks,
         "driver_ms": 1e3 * driver.total / max(driver.calls, 1), "recording_ms": 1e3 * recording.total / ticks,
         "sim_s": s.sim_time, "wall_s": wall, "cpu_s": time.process_time() - cpu,
