@@ -33,9 +33,13 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
 _CHUNK_SIZE = 1 << 40
 
 
+#: The one encoder of every message (json.dumps with options builds a new one per call).
+_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+
+
 def _dumps(payload: dict[str, Any]) -> bytes:
     # repr-exact floats (json uses float.__repr__), no NaN/inf: they are not JSON.
-    return json.dumps(payload, allow_nan=False, separators=(",", ":")).encode()
+    return _ENCODER.encode(payload).encode()
 
 
 def nanoseconds(t: float) -> int:
