@@ -73,10 +73,11 @@ def _q(values, q: float) -> float:
 
 
 def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str,
-            step: tuple[str, float, bool, bool] | None = None) -> dict[str, float]:
+            step: tuple[str, float, bool, bool] | None = None, kind: str = "emulated") -> dict[str, float]:
     clock = SimulatedClock() if fast else MonotonicClock()
     realtime = True if step is None else step[3]
-    with build_demo_rig(clock, scenario=demo_scenario(robots), seconds=seconds, realtime=realtime) as rig:
+    with build_demo_rig(clock, scenario=demo_scenario(robots), seconds=seconds, realtime=realtime,
+                        robots=kind) as rig:
         if step is not None:
             rig.settings = dataclasses.replace(rig.settings, switch_interval=step[1])
             rig.fleet.config = dataclasses.replace(rig.fleet.config, write_ahead=step[2])
@@ -143,11 +144,12 @@ def main() -> None:
                     h.wait()
         if not args.no_fast:
             rows.append((robots, "fast", measure(robots, args.seconds, True, folder, "fast")))
+            rows.append((robots, "fast sim", measure(robots, args.seconds, True, folder, "sim", kind="simulated")))
     print(f"{'robots':>6} {'clock':>13} {'world':>7} | {'render':>6} {'wait':>6} {'vision':>6} {'control':>7} "
           f"{'driver':>6} {'record':>6} ms/tick | {'lat med':>7} {'p99':>6} | {'cap med':>7} {'p99':>6} ms | "
           f"{'lab CPU':>7} | {'speed':>6} | {'jitter robot med':>16} {'p99':>6} {'send p99':>8} ms | misses  E/d^2")
     for robots, clock, m in rows:
-        rt = clock != "fast"
+        rt = not clock.startswith("fast")
         nan = float("nan")
         print(f"{robots:>6} {clock:>13} {m['world']:>7} | {m['render_ms']:6.2f} {m['wait_ms']:6.2f} "
               f"{m['vision_ms']:6.2f} {m['control_ms']:7.2f} {m['driver_ms']:6.2f} {m['recording_ms']:6.2f}         | "
@@ -159,6 +161,7 @@ def main() -> None:
     print("  wait for the frames after its trigger (real time). lat: frames delivered -> commands ready; cap: captured")
     print("  -> commands ready (rendering included). lab CPU: the lab process's CPU time per second of run (one core).")
     print("  jitter robot: |interval - 80 ms| between D commands at the emulators; send: between the ticker's sends.")
+    print("fast sim: simulated robots (robots.simulated.SimulatedFleet, no pty) on the simulated clock.")
 
 
 if __name__ == "__main__":

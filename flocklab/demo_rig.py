@@ -1,12 +1,15 @@
 """The whole lab without hardware: emulated Khepera IIs on real pseudo-terminals in one emulated
 world, two synthetic cameras that render that world, the real tracker and the real serial driver.
+Or simulated robots: the same world and cameras, the robots moved by the model with no pty
+(:class:`robots.simulated.SimulatedFleet`), the same loop.
 
 :func:`build_demo_rig` assembles the :class:`flocklab.loop.LabParts` and
 :class:`flocklab.loop.LoopSettings` of a demo run from a scenario (``paper-7`` by default: its
 ``d``, ``r``, gains, rendez-vous, obstacles, vehicle and random start) and returns a
 :class:`DemoRig`, a context manager that ends every emulator, pty, driver thread and the world
-process. The experiment configuration (``flocklab run``) reuses it for its ``emulated`` robots
-and ``synthetic`` cameras.
+process. The experiment configuration (``flocklab run``) reuses it for its ``emulated`` and
+``simulated`` robots and ``synthetic`` cameras, with the file's cameras, table, markers, robot ids,
+periods and link settings as keyword options.
 
 Where the world runs (``world=``): the stand-ins for hardware (:class:`flocklab.demo_world.DemoWorld`,
 the emulated robots and the renderer) run
@@ -14,7 +17,7 @@ the emulated robots and the renderer) run
 - ``"process"`` (the default in real time): in a second process (:mod:`flocklab.world_process`),
   so the lab process holds only what the lab's PC runs: frames arrive from "cameras" through
   shared memory with their capture and delivery times, commands leave over the ptys;
-- ``"inline"`` (the default, and the only choice, on a simulated clock): in the lab process. The
+- ``"inline"`` (the default, and the only choice, on a simulated clock and for simulated robots): in the lab process. The
   world lives on the simulated clock (time moves only when the loop moves it, and the loop waits
   for every command's delivery before it does), so a run is deterministic for its seed.
 
@@ -29,22 +32,25 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from flocklab import scenario as scen
 from flocklab.clock import Clock, SimulatedClock
-from flocklab.demo_world import BASE_ROBOTS, BASE_TABLE_M, DemoFault, DemoWorld, demo_layout, table_for
-from flocklab.loop import DryLink, LabParts, LoopSettings
+from calibration.camera import CameraModel
+from flocklab.demo_world import BASE_ROBOTS, BASE_TABLE_M, ROBOT_KINDS, DemoFault, DemoWorld, demo_layout, table_for
+from flocklab.loop import DryLink, LabParts, LoopSettings, RobotLink
 from flocklab.world_process import RemoteEmulators, SharedFrameSource, WorldProcess
 from robots.emulator_fleet import EmulatorFleet
 from robots.fleet import Fleet, FleetConfig
 from robots.khepera import KheperaConfig
+from robots.simulated import SimulatedFleet
 from robots.world import EmulatedWorld
 from vision.degrade import Degradations
 from vision.frames import Frame
+from vision.markers import MarkerConfig
 from vision.tracker import Tracker, TrackerConfig
 
 #: ``SCHED_FIFO`` priorities of a real-time demo: the emulated robots (hardware stand-ins) above the
@@ -87,7 +93,8 @@ class DemoRig:
     scenario:
         The scenario the mission, the controller and the start come from.
     fleet:
-        The driver (``None`` in a dry run).
+        The robots' link: the driver's :class:`robots.Fleet` (emulated robots) or the
+        :class:`robots.simulated.SimulatedFleet` (simulated ones); ``None`` in a dry run.
     cameras, markers, table:
         The synthetic cameras' models, the markers the robots wear, the table (m).
     faults:
@@ -101,7 +108,7 @@ class DemoRig:
     parts: LabParts
     settings: LoopSettings
     scenario: scen.Scenario
-    fleet: Fleet | None
+    fleet: Fleet | SimulatedFleet | None
     cameras: tuple[Any, ...]
     markers: Any
     table: tuple[float, float]
@@ -128,8 +135,9 @@ class DemoRig:
         return None if self.inline is None else self.inline.world
 
     @property
-    def emulators(self) -> EmulatorFleet | RemoteEmulators:
-        """The emulated robots: each one's ``received`` command lines (also from the world process)."""
+    def emulators(self) -> EmulatorFleet | RemoteEmulators | None:
+        """The emulated robots: each one's ``received`` command lines (also from the world process);
+        ``None`` for simulated robots."""
         if self.inline is not None:
             return self.inline.emulators
         assert self.process is not None
@@ -161,7 +169,7 @@ class DemoRig:
         """For each robot, ``time.monotonic()`` (s) of every ``D`` command it received, oldest first:
         when its last byte arrived at the robot (the emulator, in whichever process it runs)."""
         return [np.array([r.t for r in emu.received if r.command is not None and r.command.letter == "D"])
-                for emu in self.emulators]
+                for emu in self.emulators or ()]
 
     def truth(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The robots' true ids, positions (m) and headings (rad): now (inline), or at the latest
@@ -222,6 +230,14 @@ def build_demo_rig(
     degradations: Degradations | None = None,
     stale_after: float = 0.25,
     world: str | None = None,
+    robots: str = "emulated",
+    robot_ids: Sequence[int] | None = None,
+    markers: MarkerConfig | None = None,
+    cameras: Sequence[CameraModel] | None = None,
+    table: tuple[float, float] | None = None,
+    fleet_config: FleetConfig | None = None,
+    vision_period: float = 0.1,
+    command_period: float = 0.08,
     realtime: bool = True,
 ) -> DemoRig:
     """Assemble the demo (the emulators are started, the driver's ports open).
@@ -246,8 +262,27 @@ def build_demo_rig(
         Seconds after which a robot not seen is stopped.
     world:
         Where the emulated robots and the renderer run: ``"process"`` (a second process; real time
-        only) or ``"inline"`` (this process). ``None``: ``"process"`` in real time, ``"inline"`` on
-        a simulated clock.
+        and emulated robots only) or ``"inline"`` (this process). ``None``: ``"process"`` for
+        emulated robots in real time, else ``"inline"``.
+    robots:
+        ``"emulated"`` (Khepera II emulators on pseudo-terminals, through the real driver) or
+        ``"simulated"`` (:class:`robots.simulated.SimulatedFleet`: the model moves them, no link).
+    robot_ids:
+        Marker ids of the robots in link order (default ``1..N``); ``markers`` must hold them.
+    markers:
+        What the robots wear (default: the built-in set for the largest id).
+    cameras:
+        The synthetic cameras' calibrations, world poses included (default: ``cam0`` and ``cam1``
+        of :func:`flocklab.scenes.table_cameras` over the table).
+    table:
+        The table the cameras render, ``(length along X, width along Y)``, metres (default:
+        :func:`flocklab.scenes.table_for` the number of robots).
+    fleet_config:
+        The driver's settings (serial framing, timeouts, watchdog, lost-after) of emulated robots;
+        default :class:`robots.FleetConfig` over the scenario's robot model at ``command_period``.
+        On a simulated clock the watchdog is raised to 600 s: wall time there is not run time.
+    vision_period, command_period:
+        The loop's periods, s.
     realtime:
         In real time, where the system allows it (Linux, ``CAP_SYS_NICE``): the emulated robots'
         threads, the driver's robot threads and the command ticker run on ``SCHED_FIFO``
@@ -257,54 +292,62 @@ def build_demo_rig(
     Raises
     ------
     ValueError
-        Bad robot count or ``world``.
+        Bad robot count, ids, markers, ``robots`` or ``world``.
     flocklab.world_process.WorldProcessError
         The world process did not start.
     """
     sc = scenario if scenario is not None else demo_scenario()
     n = sc.agents
-    if not 1 <= n <= 30:
-        raise ValueError(f"demo: 1..30 robots (the built-in markers), got {n}")
+    if robots not in ROBOT_KINDS:
+        raise ValueError(f"demo: robots must be one of {ROBOT_KINDS}, got {robots!r}")
     simulated = isinstance(clock, SimulatedClock) or clock.simulated
-    mode = world if world is not None else ("inline" if simulated else "process")
+    mode = world if world is not None else ("inline" if simulated or robots == "simulated" else "process")
     if mode not in ("inline", "process"):
         raise ValueError(f"demo: world = {mode!r}: 'process' or 'inline'")
     if mode == "process" and simulated:
         raise ValueError("demo: world = 'process' needs real time (the simulated clock keeps the world inline)")
-    table, markers, cameras = demo_layout(n)
-    ids = tuple(int(i) for i in markers.ids)
+    if mode == "process" and robots == "simulated":
+        raise ValueError("demo: world = 'process' needs emulated robots (simulated ones are commanded in this process)")
+    layout = demo_layout(n, ids=robot_ids, markers=markers, cameras=cameras, table=table)
     mission = sc.make_mission()
     settings = LoopSettings(
-        robot_ids=ids, nsb=sc.nsb_params(), rendezvous=mission.rendezvous,
+        robot_ids=layout.ids, nsb=sc.nsb_params(), rendezvous=mission.rendezvous,
         obstacles=mission.obstacles if sc.obstacles else None,
         obstacle_radii=tuple(ob.radius for ob in sc.obstacles) or None,
+        vision_period=vision_period, command_period=command_period,
         duration=seconds, dry_run=dry_run, frames_every=frames_every, stale_after=stale_after,
         convergence_threshold=sc.convergence_threshold, collision_distance=sc.robot.diameter_m,
         name=f"demo-{sc.name}", seed=sc.seed,
         ticker_priority=TICKER_PRIORITY if realtime and not simulated else None)
     rig = DemoRig(parts=None, settings=settings, scenario=sc, fleet=None,  # type: ignore[arg-type]
-                  cameras=cameras, markers=markers, table=table, faults=tuple(faults))
+                  cameras=layout.cameras, markers=layout.markers, table=layout.table, faults=tuple(faults))
     try:
         sources: list[Any]
         if mode == "inline":
-            rig.inline = DemoWorld(sc, clock=clock.now, simulated=simulated, faults=faults, degradations=degradations)
+            rig.inline = DemoWorld(sc, clock=clock.now, simulated=simulated, faults=faults, degradations=degradations,
+                                   layout=layout, robots=robots)
             paths = rig.inline.start()
-            sources = [_Camera(rig.inline, k) for k in range(len(cameras))]
+            sources = [_Camera(rig.inline, k) for k in range(len(layout.cameras))]
         else:
             rig.process = WorldProcess(sc, start=clock.to_monotonic(0.0), faults=faults,  # type: ignore[attr-defined]
-                                       degradations=degradations, frame_timeout=settings.vision_period,
+                                       degradations=degradations, frame_timeout=settings.vision_period, layout=layout,
                                        robot_priority=ROBOT_PRIORITY if realtime else None)
             paths = rig.process.paths
-            sources = [SharedFrameSource(rig.process, k) for k in range(len(cameras))]
-        if not dry_run:
-            rig.fleet = Fleet(paths, FleetConfig(
-                robot=KheperaConfig(model=sc.robot), period=0.08,
-                watchdog_timeout=600.0 if simulated else 0.5, lost_after=1.0,
-                thread_priority=DRIVER_PRIORITY if realtime and not simulated else None))
-        tracker = Tracker(cameras, markers, TrackerConfig(period_s=settings.vision_period))
-        rig.parts = LabParts(sources=sources, tracker=tracker, vehicle=sc.make_vehicle(),
-                             link=rig.fleet if rig.fleet is not None else DryLink(n), truth=rig.truth,
-                             on_vision=rig.on_vision)
+            sources = [SharedFrameSource(rig.process, k) for k in range(len(layout.cameras))]
+        if robots == "simulated":
+            rig.fleet = rig.inline.simulated  # type: ignore[union-attr]
+        elif not dry_run:
+            config = fleet_config if fleet_config is not None else FleetConfig(
+                robot=KheperaConfig(model=sc.robot), period=command_period)
+            if simulated:
+                config = replace(config, watchdog_timeout=max(config.watchdog_timeout, 600.0))
+            elif realtime and config.thread_priority is None:
+                config = replace(config, thread_priority=DRIVER_PRIORITY)
+            rig.fleet = Fleet(paths, config)
+        tracker = Tracker(layout.cameras, layout.markers, TrackerConfig(period_s=settings.vision_period))
+        link: RobotLink = DryLink(n) if dry_run or rig.fleet is None else rig.fleet
+        rig.parts = LabParts(sources=sources, tracker=tracker, vehicle=sc.make_vehicle(), link=link,
+                             truth=rig.truth, on_vision=rig.on_vision)
         return rig
     except BaseException:
         rig.close()

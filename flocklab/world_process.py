@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from flocklab import scenario as scen
-from flocklab.demo_world import DemoFault, DemoWorld, demo_layout
+from flocklab.demo_world import DemoFault, DemoLayout, DemoWorld, demo_layout
 from robots.realtime import realtime_threads
 from robots.responder import Received
 from vision.degrade import Degradations
@@ -77,7 +77,7 @@ def _slot(buf: Any, layout: list[tuple[int, tuple[int, int, int]]], camera: int,
 
 
 def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradations: Degradations | None,
-                start: float, shm_name: str, ctrl: Connection, frames_out: Connection) -> None:
+                layout: DemoLayout, start: float, shm_name: str, ctrl: Connection, frames_out: Connection) -> None:
     """The world process: serve the emulated robots, render on each trigger, until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.setswitchinterval(WORLD_SWITCH_INTERVAL_S)
@@ -86,8 +86,8 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
     world = None
     try:
         world = DemoWorld(scenario, clock=lambda: time.monotonic() - start, simulated=False, faults=faults,
-                          degradations=degradations)
-        layout = _layout(world.cameras)
+                          degradations=degradations, layout=layout)
+        slots = _layout(world.cameras)
         paths = world.start()
         _, xy, theta = world.truth()
         ctrl.send(("ready", paths, xy, theta))
@@ -108,7 +108,7 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
                     if frame is None or world.camera_down[j]:
                         entries.append((-1, math.nan))
                         continue
-                    _slot(shm.buf, layout, j, k % 2)[...] = frame.image
+                    _slot(shm.buf, slots, j, k % 2)[...] = frame.image
                     entries.append((k % 2, frame.timestamp))
                 frames_out.send((k, entries, time.monotonic() - start, xy, theta, time.perf_counter() - t_render))
             elif msg[0] == "priority":
@@ -138,7 +138,9 @@ class WorldProcess:
     Parameters
     ----------
     scenario:
-        What the world holds (robots, start, obstacles); the cameras are the demo's.
+        What the world holds (robots, start, obstacles).
+    layout:
+        Table, robot ids, markers and cameras (default: the demo's, :func:`flocklab.demo_world.demo_layout`).
     start:
         ``time.monotonic()`` value that is 0 on the run clock.
     faults:
@@ -163,10 +165,12 @@ class WorldProcess:
 
     def __init__(self, scenario: scen.Scenario, *, start: float, faults: Sequence[DemoFault] = (),
                  degradations: Degradations | None = None, frame_timeout: float = 0.1,
-                 start_timeout: float = 60.0, robot_priority: int | None = None) -> None:
+                 start_timeout: float = 60.0, layout: DemoLayout | None = None,
+                 robot_priority: int | None = None) -> None:
         self.start = float(start)
         self.frame_timeout = float(frame_timeout)
-        self.table, self.markers, self.cameras = demo_layout(scenario.agents)
+        lay = layout if layout is not None else demo_layout(scenario.agents)
+        self.table, self.markers, self.cameras = lay.table, lay.markers, lay.cameras
         self._layout = _layout(self.cameras)
         last_offset, last_shape = self._layout[-1]
         size = last_offset + 2 * last_shape[0] * last_shape[1] * 3
@@ -188,7 +192,7 @@ class WorldProcess:
         self._frames, child_frames = ctx.Pipe(duplex=False)
         self.process = ctx.Process(
             target=_world_main, name="flocklab-world", daemon=True,
-            args=(scenario, tuple(faults), degradations, self.start, self._shm.name, child_ctrl, child_frames))
+            args=(scenario, tuple(faults), degradations, lay, self.start, self._shm.name, child_ctrl, child_frames))
         try:
             self.process.start()
             child_ctrl.close()
