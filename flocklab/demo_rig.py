@@ -197,6 +197,7 @@ def command_jitter(arrivals: Sequence[np.ndarray], period: float) -> tuple[float
     when no robot received four commands.
 
     >>> import numpy as np
+    >>> from flocklab.demo_rig import command_jitter
     >>> med, p99 = command_jitter([np.array([0.0, 0.08, 0.161, 0.24, 0.25])], 0.08)
     >>> round(med * 1e3, 3), round(p99 * 1e3, 3)
     (1.0, 1.0)
