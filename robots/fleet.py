@@ -10,7 +10,7 @@ nothing worth measuring (``bench/robots.py``).
 
 Each robot thread holds a mailbox of one command: :meth:`Fleet.send` overwrites it, so a robot
 that fell behind skips to the newest command instead of working through a backlog. With
-``FleetConfig.write_ahead`` (the default) :meth:`Fleet.send` also writes each command's first
+``FleetConfig.write_ahead`` (off by default) :meth:`Fleet.send` also writes each command's first
 attempt itself, one write per robot whose link is idle (:meth:`robots.link.Link.write_ahead`):
 the commands leave together at the caller's deadline, not when each of the robot threads gets
 the processor and the interpreter lock; the robot's thread then only waits for the reply and
@@ -79,8 +79,8 @@ class FleetConfig:
         the ordinary policy and :attr:`Fleet.priority_error` says why.
     write_ahead:
         The thread that calls :meth:`Fleet.send` writes every robot's command itself, one write
-        each, and each robot's thread only waits for the reply (and retries); ``False``: each
-        robot's thread writes its own command when it gets to run.
+        each, and each robot's thread only waits for the reply (and retries); ``False`` (the
+        default): each robot's thread writes its own command when it gets to run.
     """
 
     robot: KheperaConfig = field(default_factory=KheperaConfig)
@@ -91,7 +91,7 @@ class FleetConfig:
     history: int = 2000
     guardian: GuardianConfig | None = None
     thread_priority: int | None = None
-    write_ahead: bool = True
+    write_ahead: bool = False
 
     def __post_init__(self) -> None:
         for name in ("period", "watchdog_timeout", "lost_after", "stop_timeout"):
