@@ -42,9 +42,11 @@ from recordings.reader import RunLog  # noqa: E402
 
 BUSY = "while True: pass"
 
-#: ``--compare``: (name, switch interval s, write-ahead, real-time priorities), each adding one measure.
-STEPS = (("none", 0.005, False, False), ("switch 1 ms", 0.001, False, False),
-         ("+ write-ahead", 0.001, True, False), ("+ SCHED_FIFO", 0.001, True, True))
+#: ``--compare``: (name, switch interval s, write-ahead, SCHED_FIFO: "" none, "io" robots, ticker and
+#: driver threads, "all" the vision tick too), each step adding one measure; the last, write-ahead,
+#: is an option the demo does not take.
+STEPS = (("none", 0.005, False, ""), ("switch 1 ms", 0.001, False, ""), ("+ FIFO io", 0.001, False, "io"),
+         ("+ FIFO vision", 0.001, False, "all"), ("+ write-ahead", 0.001, True, "all"))
 
 
 class Timed:
@@ -73,13 +75,15 @@ def _q(values, q: float) -> float:
 
 
 def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str,
-            step: tuple[str, float, bool, bool] | None = None, kind: str = "emulated") -> dict[str, float]:
+            step: tuple[str, float, bool, str] | None = None, kind: str = "emulated") -> dict[str, float]:
     clock = SimulatedClock() if fast else MonotonicClock()
-    realtime = True if step is None else step[3]
+    realtime = True if step is None else bool(step[3])
     with build_demo_rig(clock, scenario=demo_scenario(robots), seconds=seconds, realtime=realtime,
                         robots=kind) as rig:
         if step is not None:
             rig.settings = dataclasses.replace(rig.settings, switch_interval=step[1])
+            if step[3] == "io":
+                rig.settings = dataclasses.replace(rig.settings, vision_priority=None)
             rig.fleet.config = dataclasses.replace(rig.fleet.config, write_ahead=step[2])
         path = folder / f"loop-{robots}-{tag}.mcap"
         manifest = loop_manifest("bench", rig.settings, rig.parts.vehicle, cameras=[c.name for c in rig.cameras])

@@ -54,8 +54,9 @@ from vision.markers import MarkerConfig
 from vision.tracker import Tracker, TrackerConfig
 
 #: ``SCHED_FIFO`` priorities of a real-time demo: the emulated robots (hardware stand-ins) above the
-#: command ticker above the driver's robot threads (each ticker tick wakes every one of them).
-ROBOT_PRIORITY, TICKER_PRIORITY, DRIVER_PRIORITY = 40, 30, 20
+#: command ticker above the driver's robot threads (each ticker tick wakes every one of them) above
+#: the loop's vision tick.
+ROBOT_PRIORITY, TICKER_PRIORITY, DRIVER_PRIORITY, VISION_PRIORITY = 40, 30, 20, 10
 
 __all__ = ["BASE_ROBOTS", "BASE_TABLE_M", "DemoFault", "DemoRig", "build_demo_rig", "command_jitter", "demo_scenario",
            "table_for"]
@@ -286,7 +287,8 @@ def build_demo_rig(
         The loop's periods, s.
     realtime:
         In real time, where the system allows it (Linux, ``CAP_SYS_NICE``): the emulated robots'
-        threads, the driver's robot threads and the command ticker run on ``SCHED_FIFO``
+        threads, the command ticker, the driver's robot threads and the loop's vision tick run on
+        ``SCHED_FIFO``
         (:mod:`robots.realtime`), so the command period holds on a busy machine. Refused, they
         keep the ordinary policy (the loop logs why).
 
@@ -319,7 +321,8 @@ def build_demo_rig(
         duration=seconds, dry_run=dry_run, frames_every=frames_every, stale_after=stale_after,
         convergence_threshold=sc.convergence_threshold, collision_distance=sc.robot.diameter_m,
         name=f"demo-{sc.name}", seed=sc.seed,
-        ticker_priority=TICKER_PRIORITY if realtime and not simulated else None)
+        ticker_priority=TICKER_PRIORITY if realtime and not simulated else None,
+        vision_priority=VISION_PRIORITY if realtime and not simulated else None)
     rig = DemoRig(parts=None, settings=settings, scenario=sc, fleet=None,  # type: ignore[arg-type]
                   cameras=layout.cameras, markers=layout.markers, table=layout.table, faults=tuple(faults))
     try:

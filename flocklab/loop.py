@@ -24,7 +24,8 @@ ticker sends whatever is there at each deadline. OpenCV and numpy release the in
 the interpreter's switch interval is shortened during the run (``switch_interval``) so that Python
 work of the vision tick hands over to the waking ticker within a millisecond. With
 ``ticker_priority`` the ticker's thread runs on ``SCHED_FIFO``: the operating system wakes it at
-its deadline ahead of every ordinary process of a busy machine. On the simulated clock both
+its deadline ahead of every ordinary process of a busy machine; with ``vision_priority`` so does the
+loop's own thread (the vision tick) during the run, below the ticker. On the simulated clock both
 schedules run in turn in one thread, deterministically.
 
 Supervision: a camera that fails (returns None or raises) is reported and the run goes on; its
@@ -56,7 +57,7 @@ from flocklab.clock import Clock
 from flocklab.lab_control import ControlInput, LocalControl
 from flocklab.supervision import CameraWatch, LinkWatch, stop_on_signals
 from recordings.from_control import event_payload
-from robots.realtime import realtime_threads
+from robots.realtime import realtime_policy, realtime_threads, restore_policy
 from robots.safety import StopReport
 from vision.poses import PoseSet
 
@@ -140,6 +141,10 @@ class LoopSettings:
         In real time, run the command ticker's thread on ``SCHED_FIFO`` at this priority (1..99,
         :mod:`robots.realtime`); ``None``: the ordinary policy. Refused by the system, the run goes
         on with the ordinary policy and an event says why.
+    vision_priority:
+        In real time, run the loop's own thread (the vision tick: tracker, control, recording) on
+        ``SCHED_FIFO`` at this priority during the run (below ``ticker_priority``); its policy is
+        restored at the end. ``None``: the ordinary policy.
     switch_interval:
         The interpreter's switch interval during a real-time run, s: the longest a waking ticker
         waits for the interpreter lock while another thread computes.
@@ -164,6 +169,7 @@ class LoopSettings:
     name: str = "lab"
     seed: int | None = None
     ticker_priority: int | None = None
+    vision_priority: int | None = None
     switch_interval: float = 0.001
 
     def __post_init__(self) -> None:
@@ -464,6 +470,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     rate_window: list[float] = []
     error: BaseException | None = None
     report: StopReport | None = None
+    policy = None  # the loop thread's scheduling before the run, when it was raised
 
     def log_events(evs: list[dict[str, Any]]) -> None:
         events_all.extend(evs)
@@ -476,6 +483,12 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                 ticker.started_up.wait()
                 if ticker.priority_error:
                     log_events([event_payload("warning", "realtime", f"command ticker: {ticker.priority_error}")])
+                if settings.vision_priority is not None:
+                    policy = realtime_policy()
+                    why = realtime_threads([0], settings.vision_priority)
+                    if why:
+                        policy = None
+                        log_events([event_payload("warning", "realtime", f"vision tick: {why}")])
             while True:
                 due = vision.due if ticker is not None else min(vision.due, command.due)
                 if due >= end:
@@ -587,6 +600,8 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
         if ticker is not None and ticker.is_alive():
             ticker.join()  # the ticker's last command goes out before the stop
         sys.setswitchinterval(switch_interval)
+        if policy is not None:
+            restore_policy(policy)
         try:
             report = parts.link.halt()
         except Exception as exc:  # the report below says the stop failed

@@ -18,6 +18,18 @@ import threading
 from collections.abc import Iterable
 
 
+def realtime_policy() -> tuple[int, int] | None:
+    """The calling thread's scheduling policy and priority now (``None`` where not available)."""
+    if not hasattr(os, "sched_getscheduler"):
+        return None
+    return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+
+
+def restore_policy(policy: tuple[int, int]) -> None:
+    """Put the calling thread back on a policy :func:`realtime_policy` returned."""
+    os.sched_setscheduler(0, policy[0], os.sched_param(policy[1]))
+
+
 def realtime_threads(threads: Iterable[threading.Thread | int], priority: int) -> str | None:
     """Put each thread (a started :class:`threading.Thread`, or a native thread id; 0 is the
     calling thread) on ``SCHED_FIFO`` at ``priority`` (1..99).
