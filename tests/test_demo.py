@@ -120,8 +120,11 @@ def test_demo_cli_json(tmp_path: Path) -> None:
         cwd=ROOT, capture_output=True, text=True, timeout=300, check=True)
     data = json.loads(out.stdout)
     for key in ("deviation_energy_normalized", "min_distance", "convergence_time", "latency_median",
-                "latency_p99", "deadline_misses", "recording"):
+                "latency_p99", "deadline_misses", "recording", "capture_latency_median", "capture_latency_p99",
+                "world", "render_median", "render_p99", "command_jitter_median", "command_jitter_p99"):
         assert key in data
+    assert data["world"] == "inline" and data["render_median"] > 0  # --fast: the world in the lab process
+    assert data["command_jitter_median"] is not None
     assert Path(data["recording"]).is_file() and Path(data["rrd"]).is_file()
 
 
