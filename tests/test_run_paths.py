@@ -210,3 +210,41 @@ def test_check_on_the_lab_template_names_devices_and_fields(capsys: pytest.Captu
     cameras_present = Path("/dev/video0").exists() and Path("/dev/video1").exists()
     assert ("MISSING camera cam0: /dev/video0 does not exist" in out) == (not Path("/dev/video0").exists())
     assert code == (0 if cameras_present and all(Path(f"/dev/rfcomm{k}").exists() for k in range(7)) else 1)
+
+
+def test_file_cameras_are_read_as_an_image_folder_and_a_video(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A lab file whose cameras are recorded frames: cam0 an image folder, cam1 a video (MJPG,
+    written from the same rendered frames), each with its calibration file; robots on ports, a dry
+    run (nothing is sent, so no port is opened): the tracker finds the robots in both."""
+    import cv2
+
+    assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "3", "--frames", "12"]) == 0
+    capsys.readouterr()
+    frames = sorted((tmp_path / "ds" / "frames" / "cam1").glob("*.png"))
+    first = cv2.imread(str(frames[0]))
+    video = cv2.VideoWriter(str(tmp_path / "cam1.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10.0,
+                            (first.shape[1], first.shape[0]))
+    try:
+        for f in frames:
+            video.write(cv2.imread(str(f)))
+    finally:
+        video.release()
+    text = "\n".join([
+        "[experiment]\nduration = 1.0",
+        "[[cameras]]\nfile = \"ds/frames/cam0\"\ncalibration = \"ds/cam0.yaml\"",
+        "[[cameras]]\nfile = \"cam1.avi\"\ncalibration = \"ds/cam1.yaml\"",
+        *[f"[[robots]]\nid = {k + 1}\nport = \"{tmp_path / f'absent{k}'}\"" for k in range(3)],
+    ])
+    (tmp_path / "lab.toml").write_text(text)
+    record = tmp_path / "files.mcap"
+    assert main(["run", str(tmp_path / "lab.toml"), "--dry-run", "--record", str(record), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["dry_run"] and summary["stop_confirmed"] and summary["steps"] >= 5
+    run = RunLog.open(record)
+    assert run.manifest["cameras"] == ["cam0", "cam1"] and run.manifest["config"]["link"]["kind"] == "DryLink"
+    seen = {name: set() for name in ("cam0", "cam1")}
+    for name in seen:
+        for _, _, _, p in run.messages([schema.detections_topic(name)]):
+            seen[name] |= {int(i) for i in p["markers"]["ids"]}
+    assert seen["cam0"] | seen["cam1"] == {1, 2, 3}, seen
+    assert seen["cam0"] and seen["cam1"], seen
