@@ -222,14 +222,17 @@ def _bounds(camera: CameraModel, xy: np.ndarray, radius: np.ndarray, heights: li
 def _box_pixels(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All pixels of all boxes at once: ``(owner, u, v)``, each ``(P,)`` int64."""
     w = boxes[:, 2] - boxes[:, 0]
-    h = boxes[:, 3] - boxes[:, 1]
-    n = w * h
-    owner = np.repeat(np.arange(boxes.shape[0]), n)
-    start = np.cumsum(n) - n
-    local = np.arange(int(n.sum())) - np.repeat(start, n)
-    wo = w[owner]
-    v = boxes[owner, 1] + local // np.maximum(wo, 1)
-    u = boxes[owner, 0] + local % np.maximum(wo, 1)
+    h = np.where(w > 0, boxes[:, 3] - boxes[:, 1], 0)  # a box without columns has no pixels
+    # Rows first (each box's rows top to bottom), then each row's pixels left to right: the
+    # row-major order of every box, with repeats instead of a division per pixel.
+    row_owner = np.repeat(np.arange(boxes.shape[0]), h)
+    row_first = np.cumsum(h) - h
+    row_v = boxes[row_owner, 1] + np.arange(row_owner.size) - np.repeat(row_first, h)
+    row_w = w[row_owner]
+    owner = np.repeat(row_owner, row_w)
+    v = np.repeat(row_v, row_w)
+    pixel_first = np.cumsum(row_w) - row_w
+    u = boxes[owner, 0] + np.arange(owner.size) - np.repeat(pixel_first, row_w)
     return owner, u, v
 
 
