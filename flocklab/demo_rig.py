@@ -281,7 +281,8 @@ def build_demo_rig(
     fleet_config:
         The driver's settings (serial framing, timeouts, watchdog, lost-after) of emulated robots;
         default :class:`robots.FleetConfig` over the scenario's robot model at ``command_period``.
-        On a simulated clock the watchdog is raised to 600 s: wall time there is not run time.
+        On a simulated clock the watchdog is raised to 600 s (wall time there is not run time)
+        and the commands are not written ahead (the loop waits for their delivery anyway).
     vision_period, command_period:
         The loop's periods, s.
     realtime:
@@ -341,7 +342,10 @@ def build_demo_rig(
             config = fleet_config if fleet_config is not None else FleetConfig(
                 robot=KheperaConfig(model=sc.robot), period=command_period)
             if simulated:
-                config = replace(config, watchdog_timeout=max(config.watchdog_timeout, 600.0))
+                # Wall time is not run time there, and the loop waits for every delivery before
+                # the clock moves: writing ahead of the robots' threads buys nothing and costs the
+                # loop's thread one write per robot.
+                config = replace(config, watchdog_timeout=max(config.watchdog_timeout, 600.0), write_ahead=False)
             elif realtime and config.thread_priority is None:
                 config = replace(config, thread_priority=DRIVER_PRIORITY)
             rig.fleet = Fleet(paths, config)
