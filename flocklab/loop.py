@@ -5,7 +5,10 @@ One scheduler on a :mod:`flocklab.clock` clock runs two schedules on absolute de
 - the **vision tick** every ``vision_period`` (0.1 s): one frame per camera, the tracker's poses,
   each robot's controller on its local view (:mod:`flocklab.lab_control`), the heading controller
   and the wheel grid, and the tick's messages in the run log. The commands are ready at once; the
-  *frame-to-command latency* is the time from the frame's timestamp to that moment.
+  *frame-to-command latency* is the time from the frames' delivery to this process (the latest of
+  the tick's frames: a frame's ``delivered`` time, else when its source's ``read()`` returned it)
+  to that moment. The *capture-to-command latency* counts from the frames' timestamps (capture)
+  instead: it adds the cameras' exposure and transfer (and, for rendered frames, the rendering).
 - the **command tick** every ``command_period`` (0.08 s): the newest wheel speeds go to every
   robot, except to a robot whose pose is stale (last seen more than ``stale_after`` ago) or that
   was not controlled: it gets ``D,0,0`` until it is seen again. The *pose age at send* is the time
@@ -18,9 +21,12 @@ In real time the command tick runs in a thread of its own (:class:`_CommandTicke
 tick that takes longer than usual (a whole-frame search, rendering in the demo) does not delay the
 robots' commands: the vision tick publishes the newest wheel speeds in an :class:`_Outbox` and the
 ticker sends whatever is there at each deadline. OpenCV and numpy release the interpreter lock, and
-the interpreter's switch interval is shortened during the run so that Python work of the vision
-tick hands over to the waking ticker within a millisecond. On the simulated clock both schedules
-run in turn in one thread, deterministically.
+the interpreter's switch interval is shortened during the run (``switch_interval``) so that Python
+work of the vision tick hands over to the waking ticker within a millisecond. With
+``ticker_priority`` the ticker's thread runs on ``SCHED_FIFO``: the operating system wakes it at
+its deadline ahead of every ordinary process of a busy machine; with ``vision_priority`` so does the
+loop's own thread (the vision tick) during the run, below the ticker. On the simulated clock both
+schedules run in turn in one thread, deterministically.
 
 Supervision: a camera that fails (returns None or raises) is reported and the run goes on; its
 robots' poses go stale and they stop. A robot whose link is lost is reported (an event) and the
@@ -51,6 +57,7 @@ from flocklab.clock import Clock
 from flocklab.lab_control import ControlInput, LocalControl
 from flocklab.supervision import CameraWatch, LinkWatch, stop_on_signals
 from recordings.from_control import event_payload
+from robots.realtime import realtime_policy, realtime_threads, restore_policy
 from robots.safety import StopReport
 from vision.poses import PoseSet
 
@@ -130,6 +137,17 @@ class LoopSettings:
         the clock moves on (a dead link answers at once; this bounds a stuck one).
     name, seed:
         What the summary calls the run, and the seed of its random start (or ``None``).
+    ticker_priority:
+        In real time, run the command ticker's thread on ``SCHED_FIFO`` at this priority (1..99,
+        :mod:`robots.realtime`); ``None``: the ordinary policy. Refused by the system, the run goes
+        on with the ordinary policy and an event says why.
+    vision_priority:
+        In real time, run the loop's own thread (the vision tick: tracker, control, recording) on
+        ``SCHED_FIFO`` at this priority during the run (below ``ticker_priority``); its policy is
+        restored at the end. ``None``: the ordinary policy.
+    switch_interval:
+        The interpreter's switch interval during a real-time run, s: the longest a waking ticker
+        waits for the interpreter lock while another thread computes.
     """
 
     robot_ids: tuple[int, ...]
@@ -150,9 +168,13 @@ class LoopSettings:
     link_grace: float = 1.5
     name: str = "lab"
     seed: int | None = None
+    ticker_priority: int | None = None
+    vision_priority: int | None = None
+    switch_interval: float = 0.001
 
     def __post_init__(self) -> None:
-        for key in ("vision_period", "command_period", "stale_after", "miss_tolerance", "deliver_timeout"):
+        for key in ("vision_period", "command_period", "stale_after", "miss_tolerance", "deliver_timeout",
+                    "switch_interval"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"loop settings: {key} = {value!r} must be a positive number of seconds")
@@ -234,6 +256,8 @@ class LoopSummary:
     latency_median: float | None
     latency_p99: float | None
     latency_max: float | None
+    capture_latency_median: float | None
+    capture_latency_p99: float | None
     send_age_median: float | None
     send_age_p99: float | None
     deadline_misses: int
@@ -274,6 +298,7 @@ class LoopSummary:
             "wall_time": self.wall_time,
             "latency_median": self.latency_median, "latency_p99": self.latency_p99,
             "latency_max": self.latency_max,
+            "capture_latency_median": self.capture_latency_median, "capture_latency_p99": self.capture_latency_p99,
             "send_age_median": self.send_age_median, "send_age_p99": self.send_age_p99,
             "deadline_misses": self.deadline_misses, "skipped_ticks": self.skipped_ticks,
             "command_ticks": self.command_ticks,
@@ -357,13 +382,19 @@ class _CommandTicker(threading.Thread):
     speeds go to the link. An error ends the ticker and is kept for the loop to raise."""
 
     def __init__(self, schedule: _Schedule, outbox: _Outbox, link: RobotLink, clock: Clock, *,
-                 end: float, dry_run: bool, stop: threading.Event) -> None:
+                 end: float, dry_run: bool, stop: threading.Event, priority: int | None = None) -> None:
         super().__init__(name="flocklab-command-ticker", daemon=True)
         self.schedule, self.outbox, self.link, self.clock = schedule, outbox, link, clock
         self.end, self.dry_run, self.stop, self.error = end, dry_run, stop, None
         self.failed = threading.Event()
+        self.priority = priority
+        self.priority_error: str | None = None
+        self.started_up = threading.Event()
 
     def run(self) -> None:
+        if self.priority is not None:
+            self.priority_error = realtime_threads([0], self.priority)
+        self.started_up.set()
         try:
             while self.schedule.due < self.end and self.clock.sleep_until(self.schedule.due, self.stop):
                 now = self.clock.now()
@@ -423,9 +454,11 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     was_controlled = np.zeros(n, dtype=bool)
     outbox = _Outbox(n, settings.stale_after)
     latencies: list[float] = []
+    capture_latencies: list[float] = []
     ticker_stop = threading.Event()
     ticker = None if clock.simulated else _CommandTicker(command, outbox, parts.link, clock, end=end,
-                                                         dry_run=settings.dry_run, stop=ticker_stop)
+                                                         dry_run=settings.dry_run, stop=ticker_stop,
+                                                         priority=settings.ticker_priority)
     switch_interval = sys.getswitchinterval()
     conv = flock_metrics.ConvergenceTracker(settings.convergence_threshold)
     connected = flock_metrics.ConvergenceTracker(1.5)
@@ -437,6 +470,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     rate_window: list[float] = []
     error: BaseException | None = None
     report: StopReport | None = None
+    policy = None  # the loop thread's scheduling before the run, when it was raised
 
     def log_events(evs: list[dict[str, Any]]) -> None:
         events_all.extend(evs)
@@ -444,8 +478,17 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     try:
         with stop_on_signals(stop) as received:
             if ticker is not None:
-                sys.setswitchinterval(0.001)
+                sys.setswitchinterval(settings.switch_interval)
                 ticker.start()
+                ticker.started_up.wait()
+                if ticker.priority_error:
+                    log_events([event_payload("warning", "realtime", f"command ticker: {ticker.priority_error}")])
+                if settings.vision_priority is not None:
+                    policy = realtime_policy()
+                    why = realtime_threads([0], settings.vision_priority)
+                    if why:
+                        policy = None
+                        log_events([event_payload("warning", "realtime", f"vision tick: {why}")])
             while True:
                 due = vision.due if ticker is not None else min(vision.due, command.due)
                 if due >= end:
@@ -468,6 +511,9 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                 if parts.on_vision is not None:
                     parts.on_vision(now)
                 frames, evs = cameras.read()
+                read_done = clock.now()
+                arrived = max((read_done if f.delivered is None else f.delivered for f in frames if f is not None),
+                              default=read_done)
                 poses: PoseSet = parts.tracker.process(frames)
                 delivered = len(poses.health.uncovered) < len(frames)
                 # known robots: fresh ones where tracked, stale ones held where last seen
@@ -496,10 +542,11 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                 step = control.step(inp, carry)
                 carry, controlled = step.carry, step.controlled
                 ready = clock.now()
-                latency = ready - poses.t if delivered else None
+                latency = ready - arrived if delivered else None
                 outbox.publish(step.wheels, controlled, seen_at, float(poses.t) if delivered else None)
                 if latency is not None:
                     latencies.append(latency)
+                    capture_latencies.append(ready - poses.t)
                 health = parts.link.health()
                 states = _link_states(health)
                 evs += links.update(health, settled=now - t0 >= settings.link_grace)
@@ -553,6 +600,8 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
         if ticker is not None and ticker.is_alive():
             ticker.join()  # the ticker's last command goes out before the stop
         sys.setswitchinterval(switch_interval)
+        if policy is not None:
+            restore_policy(policy)
         try:
             report = parts.link.halt()
         except Exception as exc:  # the report below says the stop failed
@@ -570,6 +619,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     if error is not None:
         raise error
     med, p99, mx = _quantiles(latencies)
+    cmed, cp99, _ = _quantiles(capture_latencies)
     amed, ap99, _ = _quantiles(outbox.send_ages)
     stopped = [int(ids[k]) for k in range(n) if len(report.confirmed) == n and report.confirmed[k]]
     return LoopSummary(
@@ -578,7 +628,8 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
         sim_time=clock.now() - t0, wall_time=time.perf_counter() - wall0, final=final,
         convergence_time=conv.time, connected_time=connected.time, min_distance=closest,
         collisions=int(collisions), convergence_threshold=settings.convergence_threshold,
-        latency_median=med, latency_p99=p99, latency_max=mx, send_age_median=amed, send_age_p99=ap99,
+        latency_median=med, latency_p99=p99, latency_max=mx, capture_latency_median=cmed,
+        capture_latency_p99=cp99, send_age_median=amed, send_age_p99=ap99,
         deadline_misses=vision.misses + command.misses, skipped_ticks=vision.skipped + command.skipped,
         robots_stopped=stopped, stop_confirmed=report.all_confirmed,
         stop_errors=[e for e in report.errors if e], link_lost_events=links.lost_events,
