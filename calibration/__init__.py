@@ -41,6 +41,7 @@ _HOMES = {
     "calibration.colours": ("ColourClass", "load_colours", "save_colours"),
     "calibration.colour_regions": ("BoxRegion", "CircleRegion", "load_regions", "parse_region", "save_regions"),
     "calibration.colour_calibration": ("ColourCalibration", "calibrate_colours"),
+    "calibration.white_balance": ("apply_gains", "frame_gains", "neutral_gains"),
     "calibration.detect": ("detect", "read_image"),
     "calibration.intrinsics": ("IntrinsicsOptions", "calibrate_images", "calibrate_views"),
     "calibration.extrinsics": ("pose_from_board", "pose_from_markers"),
