@@ -2,7 +2,7 @@
 
 ``u = u_1 + N_1 u_2 + N_12 u_3 + ...`` where ``u_k`` is task ``k``'s own CLIK velocity and
 ``N_1..k = I - J_1..k^+ J_1..k`` projects onto the null space of the Jacobians of tasks ``1..k``
-stacked. Every projector is an orthogonal projector (norm at most 1), so ``|u| <= sum |u_k|``: the
+stacked (built task by task, so that each lies inside the one before: :func:`compose`). Every projector is an orthogonal projector (norm at most 1), so ``|u| <= sum |u_k|``: the
 composition is bounded whatever the geometry.
 
 Singularity robustness: collinear or coincident neighbours make a stacked Jacobian rank-deficient,
@@ -99,18 +99,31 @@ def compose(
     dim:
         Dimension ``l`` of the space (2 or 3).
     rank_tol:
-        Absolute rank tolerance of the pseudo-inverse of the stacked Jacobians.
+        Absolute rank tolerance on each task's Jacobian restricted to the null space of the tasks
+        above it (``J_k N_1..k-1``): directions it adds with singular value ``<= rank_tol`` are
+        dropped.
 
     Returns
     -------
-    ``(l,)`` composed velocity, m/s; zeros when there is no task. The highest-priority task is
-    exact: ``J_1 u = J_1 u_1``, since ``J_1 N_1 = 0`` and ``N_1..k`` lies inside ``N_1``.
+    ``(l,)`` composed velocity, m/s; zeros when there is no task.
+
+    The projectors are nested by construction: ``N_1..k = N_1..k-1 - (J_k N_1..k-1)^+ (J_k
+    N_1..k-1)``, the null space of the stacked Jacobians wherever no direction is dropped, and
+    always inside ``N_1..k-1``. So the highest-priority task is exact to rounding, ``J_1 u = J_1
+    u_1``, even where a lower task is nearly parallel to it. (Truncating the stacked Jacobian's SVD
+    instead would tilt ``N_12`` off ``N_1`` by up to ``rank_tol``: a leak into task 1.) This is the
+    fleet's orthonormal basis (:mod:`control.fleet`) for any task dimension.
     """
     if len(jacobians) != len(velocities):
         raise ValueError(f"{len(jacobians)} Jacobians but {len(velocities)} task velocities")
     u = np.zeros(dim)
-    stacked = np.zeros((0, dim))
+    basis = np.zeros((0, dim))  # orthonormal rows spanning the tasks above
     for jacobian, velocity in zip(jacobians, velocities, strict=True):
-        u = u + null_space_projector(stacked, rank_tol) @ np.asarray(velocity, dtype=float)
-        stacked = np.vstack([stacked, np.asarray(jacobian, dtype=float)])
+        velocity = np.asarray(velocity, dtype=float)
+        u = u + velocity - basis.T @ (basis @ velocity)
+        jacobian = np.asarray(jacobian, dtype=float)
+        residual = jacobian - (jacobian @ basis.T) @ basis
+        if residual.shape[0]:
+            _, s, vt = np.linalg.svd(residual, full_matrices=False)
+            basis = np.vstack([basis, vt[s > rank_tol]])
     return u
