@@ -55,8 +55,8 @@ from vision.tracker import Tracker, TrackerConfig
 
 #: ``SCHED_FIFO`` priorities of a real-time demo: the emulated robots (hardware stand-ins) above the
 #: command ticker above the driver's robot threads (each ticker tick wakes every one of them) above
-#: the loop's vision tick.
-ROBOT_PRIORITY, TICKER_PRIORITY, DRIVER_PRIORITY, VISION_PRIORITY = 40, 30, 20, 10
+#: the loop's vision tick above the world's renderer.
+ROBOT_PRIORITY, TICKER_PRIORITY, DRIVER_PRIORITY, VISION_PRIORITY, RENDER_PRIORITY = 40, 30, 20, 10, 5
 
 __all__ = ["BASE_ROBOTS", "BASE_TABLE_M", "DemoFault", "DemoRig", "build_demo_rig", "command_jitter", "demo_scenario",
            "table_for"]
@@ -336,7 +336,8 @@ def build_demo_rig(
         else:
             rig.process = WorldProcess(sc, start=clock.to_monotonic(0.0), faults=faults,  # type: ignore[attr-defined]
                                        degradations=degradations, frame_timeout=settings.vision_period, layout=layout,
-                                       robot_priority=ROBOT_PRIORITY if realtime else None)
+                                       robot_priority=ROBOT_PRIORITY if realtime else None,
+                                       render_priority=RENDER_PRIORITY if realtime else None)
             paths = rig.process.paths
             sources = [SharedFrameSource(rig.process, k) for k in range(len(layout.cameras))]
         if robots == "simulated":

@@ -113,7 +113,10 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
                 frames_out.send((k, entries, time.monotonic() - start, xy, theta, time.perf_counter() - t_render))
             elif msg[0] == "priority":
                 robots = [t for t in threading.enumerate() if t.name.startswith("khepera-emulator-")]
-                ctrl.send(("priority", realtime_threads(robots, msg[1])))
+                why = realtime_threads(robots, msg[1])
+                if why is None and msg[2] is not None:
+                    why = realtime_threads([0], msg[2])  # the renderer, this thread
+                ctrl.send(("priority", why))
             elif msg[0] == "received":
                 ctrl.send(("received", [e.received for e in world.emulators]))
             elif msg[0] == "stop":
@@ -156,6 +159,10 @@ class WorldProcess:
         Run the emulated robots' serving threads on ``SCHED_FIFO`` at this priority (they stand
         in for robots with processors of their own, which the lab's load does not slow down);
         ``None``: the ordinary policy. :attr:`priority_error` says why when the system refused.
+    render_priority:
+        With ``robot_priority``, the renderer's thread too (below the robots): the thread that
+        holds the world's interpreter lock while it renders then does not wait for a processor
+        while a robot's thread waits for the lock.
 
     Raises
     ------
@@ -166,7 +173,7 @@ class WorldProcess:
     def __init__(self, scenario: scen.Scenario, *, start: float, faults: Sequence[DemoFault] = (),
                  degradations: Degradations | None = None, frame_timeout: float = 0.1,
                  start_timeout: float = 60.0, layout: DemoLayout | None = None,
-                 robot_priority: int | None = None) -> None:
+                 robot_priority: int | None = None, render_priority: int | None = None) -> None:
         self.start = float(start)
         self.frame_timeout = float(frame_timeout)
         lay = layout if layout is not None else demo_layout(scenario.agents)
@@ -202,7 +209,8 @@ class WorldProcess:
                 raise WorldProcessError(f"world process did not start: {reply[1]}")
             self.paths: list[str] = list(reply[1])
             self.truth_xy, self.truth_theta = reply[2], reply[3]
-            self.priority_error = None if robot_priority is None else self.robots_realtime(robot_priority)
+            self.priority_error = (None if robot_priority is None
+                                   else self.robots_realtime(robot_priority, render_priority))
         except BaseException:
             self.close()
             raise
@@ -265,13 +273,14 @@ class WorldProcess:
         """A copy of the image in ``slot`` of ``camera``'s double buffer."""
         return _slot(self._shm.buf, self._layout, camera, slot).copy()
 
-    def robots_realtime(self, priority: int) -> str | None:
+    def robots_realtime(self, priority: int, render_priority: int | None = None) -> str | None:
         """Put the emulated robots' serving threads on ``SCHED_FIFO`` at ``priority`` (they stand in
-        for robots with processors of their own); ``None``, or why not."""
+        for robots with processors of their own), and the renderer at ``render_priority`` when
+        given; ``None``, or why not."""
         if self.dead is not None:
             raise WorldProcessError(self.dead)
         with self._lock:
-            self._ctrl.send(("priority", int(priority)))
+            self._ctrl.send(("priority", int(priority), render_priority))
             return self._wait_ctrl(10.0, "a request for real-time robots")[1]
 
     def received(self) -> list[list[Received]]:
