@@ -71,6 +71,7 @@ class ClusterError(Exception):
 def dask_client(*, workers: int | None = None, scheduler: str | None = None) -> Iterator[Client]:
     """A client of the scheduler at ``scheduler``, or of a local cluster of ``workers``
     single-threaded worker processes (one per core by default), closed on exit."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -86,7 +87,9 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None) -> 
     # records the errors in its rows. A Ctrl-C on the terminal reaches the whole process group:
     # the worker processes start with SIGINT ignored (inherited), so that only this process
     # handles it and closes the cluster, without a traceback from each worker.
-    with _sigint_ignored():
+    # The workers' sampling profiler (it walks the task thread's stack every 10 ms, for a
+    # dashboard nobody looks at here) made a paper-30 run about 10 % slower in a worker.
+    with _sigint_ignored(), dask.config.set({"distributed.worker.profile.enabled": False}):
         # The scheduler's HTTP server listens on a free port, not 8787 (other clusters may hold it).
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                scheduler_kwargs={"dashboard": False}, silence_logs=logging.CRITICAL)
