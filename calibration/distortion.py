@@ -125,6 +125,11 @@ class Distortion:
     r_fold:
         Normalised radius where the radial distortion stops increasing (``inf``: never); the model
         is not used beyond it.
+
+    The terms whose coefficients are all zero (``k3``; the rational denominator ``k4 k5 k6``; the
+    thin prism ``s1..s4``) are left out of the evaluation: with finite inputs each adds an exact
+    zero (or divides by an exact one), so the results are the same to the last bit, at a fraction
+    of the cost for the common five-coefficient lenses.
     """
 
     coefficients: np.ndarray
@@ -132,6 +137,7 @@ class Distortion:
     tilt: np.ndarray | None = field(init=False, repr=False)
     tilt_inv: np.ndarray | None = field(init=False, repr=False)
     r_fold: float = field(init=False, repr=False)
+    _terms: tuple[bool, bool, bool] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         dist = np.array(self.coefficients, dtype=np.float64).ravel() if np.size(self.coefficients) else np.zeros(0)
@@ -150,17 +156,25 @@ class Distortion:
         setattr_(self, "tilt", None if tilt is None else _readonly(tilt))
         setattr_(self, "tilt_inv", None if tilt is None else _readonly(np.linalg.inv(tilt)))
         setattr_(self, "r_fold", _radial_fold(tuple(k14.tolist())))
+        # Which optional terms are present: k3, the rational denominator, the thin prism.
+        setattr_(self, "_terms", (bool(k14[4]), bool(np.any(k14[5:8])), bool(np.any(k14[8:12]))))
 
     def distort(self, xy: np.ndarray) -> np.ndarray:
         """Ideal normalised ``(N, 2)`` -> distorted normalised ``(N, 2)``, tilt included (before ``K``)."""
         k = self.k14
+        has_k3, rational, prism = self._terms
         x, y = xy[:, 0], xy[:, 1]
         xx, yy, xy2 = x * x, y * y, 2.0 * x * y
         r2 = xx + yy
-        radial = (1 + (k[0] + (k[1] + k[4] * r2) * r2) * r2) / (1 + (k[5] + (k[6] + k[7] * r2) * r2) * r2)
+        radial = 1 + (k[0] + ((k[1] + k[4] * r2) if has_k3 else k[1]) * r2) * r2
+        if rational:
+            radial = radial / (1 + (k[5] + (k[6] + k[7] * r2) * r2) * r2)
         out = np.empty_like(xy)
-        out[:, 0] = x * radial + k[2] * xy2 + k[3] * (r2 + 2 * xx) + (k[8] + k[9] * r2) * r2
-        out[:, 1] = y * radial + k[2] * (r2 + 2 * yy) + k[3] * xy2 + (k[10] + k[11] * r2) * r2
+        out[:, 0] = x * radial + k[2] * xy2 + k[3] * (r2 + 2 * xx)
+        out[:, 1] = y * radial + k[2] * (r2 + 2 * yy) + k[3] * xy2
+        if prism:
+            out[:, 0] += (k[8] + k[9] * r2) * r2
+            out[:, 1] += (k[10] + k[11] * r2) * r2
         return self.apply_tilt(out)
 
     def parts(
@@ -172,24 +186,35 @@ class Distortion:
         the inverse works on these flat arrays.
         """
         k = self.k14
+        has_k3, rational, prism = self._terms
         p1, p2 = k[2], k[3]
         xx, yy, xy2 = x * x, y * y, 2.0 * x * y
         r2 = xx + yy
-        num = 1 + (k[0] + (k[1] + k[4] * r2) * r2) * r2
-        den = 1 + (k[5] + (k[6] + k[7] * r2) * r2) * r2
-        radial = num / den
-        d_num = k[0] + (2 * k[1] + 3 * k[4] * r2) * r2
-        d_den = k[5] + (2 * k[6] + 3 * k[7] * r2) * r2
-        d_radial = (d_num - radial * d_den) / den  # d radial / d r2
-        prism_x = k[8] + 2 * k[9] * r2  # d (s1 r2 + s2 r2^2) / d r2
-        prism_y = k[10] + 2 * k[11] * r2
-        xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * xx) + (k[8] + k[9] * r2) * r2
-        yd = y * radial + p1 * (r2 + 2 * yy) + p2 * xy2 + (k[10] + k[11] * r2) * r2
+        num = 1 + (k[0] + ((k[1] + k[4] * r2) if has_k3 else k[1]) * r2) * r2
+        d_num = k[0] + ((2 * k[1] + 3 * k[4] * r2) if has_k3 else 2 * k[1]) * r2
+        if rational:
+            den = 1 + (k[5] + (k[6] + k[7] * r2) * r2) * r2
+            radial = num / den
+            d_den = k[5] + (2 * k[6] + 3 * k[7] * r2) * r2
+            d_radial = (d_num - radial * d_den) / den  # d radial / d r2
+        else:
+            radial, d_radial = num, d_num
+        xd = x * radial + p1 * xy2 + p2 * (r2 + 2 * xx)
+        yd = y * radial + p1 * (r2 + 2 * yy) + p2 * xy2
         cross = xy2 * d_radial + 2 * p1 * x + 2 * p2 * y
-        j00 = radial + 2 * xx * d_radial + 2 * p1 * y + 6 * p2 * x + 2 * x * prism_x
-        j01 = cross + 2 * y * prism_x
-        j10 = cross + 2 * x * prism_y
-        j11 = radial + 2 * yy * d_radial + 6 * p1 * y + 2 * p2 * x + 2 * y * prism_y
+        j00 = radial + 2 * xx * d_radial + 2 * p1 * y + 6 * p2 * x
+        j01 = cross
+        j10 = cross
+        j11 = radial + 2 * yy * d_radial + 6 * p1 * y + 2 * p2 * x
+        if prism:
+            prism_x = k[8] + 2 * k[9] * r2  # d (s1 r2 + s2 r2^2) / d r2
+            prism_y = k[10] + 2 * k[11] * r2
+            xd = xd + (k[8] + k[9] * r2) * r2
+            yd = yd + (k[10] + k[11] * r2) * r2
+            j00 = j00 + 2 * x * prism_x
+            j01 = cross + 2 * y * prism_x
+            j10 = cross + 2 * x * prism_y
+            j11 = j11 + 2 * y * prism_y
         return xd, yd, j00, j01, j10, j11
 
     def jacobian(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -168,8 +168,8 @@ class PlaneMap:
         self._v = np.append(np.arange(0.0, h - 1, step_px), h - 1.0)
         uu, vv = np.meshgrid(self._u, self._v)
         plane = camera.image_to_plane(np.column_stack([uu.ravel(), vv.ravel()]), self.z)
-        self._xy = plane[:, :2].reshape(self._v.size, self._u.size, 2)
-        if not np.all(np.isfinite(self._xy)):
+        self._xy_flat = np.ascontiguousarray(plane[:, :2])  # row j * len(u) + i: grid point (u[i], v[j])
+        if not np.all(np.isfinite(self._xy_flat)):
             raise VisionError(f"camera {camera.name!r}: part of its image does not map onto the plane Z = {z} m")
 
     def image_to_plane(self, pixels: np.ndarray, z: float = 0.0) -> np.ndarray:
@@ -185,23 +185,29 @@ class PlaneMap:
         inside = (u >= self._u[0]) & (u <= self._u[-1]) & (v >= self._v[0]) & (v <= self._v[-1])
         if not inside.all():
             return self.camera.image_to_plane(pixels, z)
-        i = np.minimum(np.searchsorted(self._u, u, side="right") - 1, self._u.size - 2)
+        nu = self._u.size
+        i = np.minimum(np.searchsorted(self._u, u, side="right") - 1, nu - 2)
         j = np.minimum(np.searchsorted(self._v, v, side="right") - 1, self._v.size - 2)
         du = (self._u[i + 1] - self._u[i])[:, None]
         dv = (self._v[j + 1] - self._v[j])[:, None]
         fu = (u - self._u[i])[:, None] / du
         fv = (v - self._v[j])[:, None] / dv
-        p00, p01 = self._xy[j, i], self._xy[j, i + 1]
-        p10, p11 = self._xy[j + 1, i], self._xy[j + 1, i + 1]
+        cell = j * nu + i  # rows of the flattened grid
+        grid = self._xy_flat
+        p00, p01 = grid[cell], grid[cell + 1]
+        p10, p11 = grid[cell + nu], grid[cell + nu + 1]
         xy = (1 - fv) * ((1 - fu) * p00 + fu * p01) + fv * ((1 - fu) * p10 + fu * p11)
         # Local inverse Jacobian (metres per pixel) of the cell, for the Newton steps.
         d_du = ((p01 - p00) * (1 - fv) + (p11 - p10) * fv) / du
         d_dv = ((p10 - p00) * (1 - fu) + (p11 - p01) * fu) / dv
-        zcol = np.full((xy.shape[0], 1), self.z)
+        out = np.empty((xy.shape[0], 3))
+        out[:, 2] = self.z
         for _ in range(self._NEWTON_STEPS):
-            r = self.camera.world_to_image(np.hstack([xy, zcol])) - pixels
+            out[:, :2] = xy
+            r = self.camera.world_to_image(out) - pixels
             xy = xy - d_du * r[:, :1] - d_dv * r[:, 1:]
-        return np.hstack([xy, zcol])
+        out[:, :2] = xy
+        return out
 
     def pixel_footprint(self, points: np.ndarray) -> np.ndarray:
         """The camera's pixel footprint (m per pixel) at world points ``(N, 3)``."""
