@@ -54,7 +54,7 @@ ring or a ragged blob).
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import cv2
@@ -210,15 +210,12 @@ def _gain_op(gains: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray 
     return lut, matrix if np.array_equal(cv2.transform(_LEVELS, matrix), cv2.LUT(_LEVELS, lut)) else None
 
 
-def _balanced(image: np.ndarray, gains: np.ndarray | None, *, out: np.ndarray | None = None) -> np.ndarray:
-    """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None), into ``out`` if given."""
+def _balanced(image: np.ndarray, gains: np.ndarray | None) -> np.ndarray:
+    """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None)."""
     if gains is None:
-        if out is None:
-            return image
-        out[...] = image
-        return out
+        return image
     lut, matrix = _gain_op(tuple(float(g) for g in np.asarray(gains).reshape(3)))
-    return cv2.LUT(image, lut, dst=out) if matrix is None else cv2.transform(image, matrix, dst=out)
+    return cv2.LUT(image, lut) if matrix is None else cv2.transform(image, matrix)
 
 
 def _chroma(hsv: np.ndarray) -> np.ndarray:
@@ -490,84 +487,22 @@ def refine(
     The :class:`Blobs` found, at most one per target, duplicates (one blob found from two
     targets) removed.
     """
-    return refine_many([image], [targets], table, config, [gains])[0]
-
-
-def refine_many(
-    images: Sequence[np.ndarray],
-    targets: Sequence[np.ndarray],
-    table: ColourTable,
-    config: DetectConfig,
-    gains: Sequence[np.ndarray | None] | None = None,
-) -> list[Blobs]:
-    """:func:`refine` of several frames (the cameras of one tick) at once.
-
-    The patches of all frames go into one mosaic, one blank patch between two frames' patches (a
-    zero pixel is no marker colour and bounds the 3x3 operations as the image border does), so
-    each frame's blobs are exactly those :func:`refine` finds in it alone, for the fixed cost
-    of one call.
-
-    Parameters
-    ----------
-    images, targets:
-        One ``(H, W, 3)`` BGR uint8 frame and one ``(K, 2)`` array of target pixels per frame.
-    gains:
-        White-balance gains per frame (None: none for any).
-
-    Returns
-    -------
-    One :class:`Blobs` per frame.
-    """
+    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
+    targets = targets[np.all(np.isfinite(targets), axis=1)]
     p = config.patch_px
-    n_img = len(images)
-    if gains is None:
-        gains = [None] * n_img
-    if len(targets) != n_img or len(gains) != n_img:
-        raise VisionError(f"refine: {n_img} images, {len(targets)} target arrays and {len(gains)} gains")
-    # Slot layout: each frame's targets, then one blank slot before the next frame's.
-    parts: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
-    start = 0
-    for image, tg in zip(images, targets, strict=True):
-        tg = np.asarray(tg, dtype=np.float64).reshape(-1, 2)
-        tg = tg[np.all(np.isfinite(tg), axis=1)]
-        h, w = image.shape[:2]
-        if h < p or w < p:
-            tg = tg[:0]
-        ox = _clamp(np.rint(tg[:, 0]).astype(np.int64) - p // 2, 0, w - p)
-        oy = _clamp(np.rint(tg[:, 1]).astype(np.int64) - p // 2, 0, h - p)
-        if start and tg.shape[0]:
-            start += 1  # the blank slot
-        parts.append((start, tg, ox, oy))
-        start += tg.shape[0]
-    k = start
-    if k == 0 or all(t.shape[0] == 0 for _, t, _, _ in parts):
-        return [Blobs(colour_names=table.names) for _ in images]
+    h, w = image.shape[:2]
+    if targets.shape[0] == 0 or h < p or w < p:
+        return Blobs(colour_names=table.names)
+    ox = _clamp(np.rint(targets[:, 0]).astype(np.int64) - p // 2, 0, w - p)
+    oy = _clamp(np.rint(targets[:, 1]).astype(np.int64) - p // 2, 0, h - p)
+    k = targets.shape[0]
     # The patches side by side in one wide mosaic (OpenCV's cost is per row: keep rows long).
     # One slice copy per patch costs less than any strided gather of them all.
     patches = np.empty((p, k, p, 3), np.uint8)
-    targets_all = np.full((k, 2), p // 2, dtype=np.float64)  # a blank slot's target: its centre
-    ox_all = np.zeros(k, np.int64)
-    oy_all = np.zeros(k, np.int64)
-    frame_of = np.full(k, -1, np.int64)
-    for i, (image, (s0, tg, ox, oy)) in enumerate(zip(images, parts, strict=True)):
-        if tg.shape[0] == 0:
-            continue
-        if s0 and frame_of[s0 - 1] < 0:
-            patches[:, s0 - 1] = 0
-        for j, (x, y) in enumerate(zip(ox.tolist(), oy.tolist(), strict=True)):
-            patches[:, s0 + j] = image[y : y + p, x : x + p]
-        sl = slice(s0, s0 + tg.shape[0])
-        targets_all[sl], ox_all[sl], oy_all[sl], frame_of[sl] = tg, ox, oy, i
+    for i, (x, y) in enumerate(zip(ox.tolist(), oy.tolist(), strict=True)):
+        patches[:, i] = image[y : y + p, x : x + p]
     mosaic = patches.reshape(p, k * p, 3)
-    if any(g is not None for g in gains):
-        balanced = np.empty_like(mosaic)
-        for (s0, tg, _, _), g in zip(parts, gains, strict=True):
-            if tg.shape[0]:
-                _balanced(mosaic[:, s0 * p : (s0 + tg.shape[0]) * p], g, out=balanced[:, s0 * p : (s0 + tg.shape[0]) * p])
-        balanced.reshape(p, k, p, 3)[:, frame_of < 0] = 0
-        mosaic = balanced
-    targets, ox, oy = targets_all, ox_all, oy_all
-    hsv = cv2.cvtColor(mosaic, cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(_balanced(mosaic, gains), cv2.COLOR_BGR2HSV)
     chroma8 = _chroma(hsv)
     mask = colour_mask(hsv, table, config, chroma8=chroma8)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
@@ -576,7 +511,7 @@ def refine_many(
     few = (p + 1) * (k * p + 1) // 4 < 65535
     n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_16U if few else cv2.CV_32S)
     if n <= 1:
-        return [Blobs(colour_names=table.names) for _ in images]
+        return Blobs(colour_names=table.names)
     lab3 = labels.reshape(p, k, p)  # (row, patch, column) view of the wide mosaic
     border = np.zeros(n, dtype=bool)
     for edge in (lab3[0], lab3[-1], lab3[:, :, 1], lab3[:, :, -1]):
@@ -655,13 +590,11 @@ def refine_many(
     sat = np.where(inside, hsv_w[:, :, 1], 0).sum(axis=1) / (255.0 * n_in)
     val = np.where(inside, hsv_w[:, :, 2], 0).sum(axis=1) / (255.0 * n_in)
     uv = np.column_stack([mx + ox, my + oy])
-    # One blob seen from two targets of a frame: keep one copy.
+    # One blob seen from two targets: keep one copy.
     keep = ok.copy()
     if k > 1:
         d2 = np.square(uv[:, None, 0] - uv[None, :, 0]) + np.square(uv[:, None, 1] - uv[None, :, 1])
         dup = (d2 < 1.0) & ok[:, None] & ok[None, :] & (ar[:, None] < ar[None, :])  # j copies an earlier i
-        if n_img > 1:
-            dup &= frame_of[:, None] == frame_of[None, :]
         keep &= ~dup.any(axis=0)
     uv, area = uv[keep], area[keep]
     cxx, cyy, cxy = cxx[keep], cyy[keep], cxy[keep]
@@ -674,11 +607,7 @@ def refine_many(
     roundness = np.sqrt(l2 / np.maximum(l1, 1e-12))
     fill = area / np.maximum(4 * np.pi * np.sqrt(l1 * l2), 1e-12)
     colour = table.classify(hue, sat, val, blend=_MASK_SAT_FACTOR)
-    blobs = Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
-    if n_img == 1:
-        return [blobs]
-    frame = frame_of[keep]
-    return [blobs.take(frame == i) for i in range(n_img)]
+    return Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
 
 
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from calibration.camera import CameraModel
 from calibration.white_balance import frame_gains, neutral_gains
-from vision.detect import Blobs, ColourTable, DetectConfig, detect, refine_many, search_candidates
+from vision.detect import Blobs, ColourTable, DetectConfig, detect, search_candidates
 from vision.errors import VisionError
 from vision.frames import Frame
 from vision.geometry import PlaneMap, poses_from_plane
@@ -146,11 +146,6 @@ def _far_from(points: np.ndarray, known: np.ndarray, radius: float) -> np.ndarra
     return d2.min(axis=1) > radius * radius
 
 
-def _all_in(ids: np.ndarray, among: np.ndarray) -> bool:
-    """Whether every id of ``ids`` is among ``among`` (``np.isin(...).all()`` for a few dozen ids)."""
-    return bool((ids[:, None] == among[None, :]).any(axis=1).all()) if ids.size else True
-
-
 def _patch(disc_px: float, margin_px: float) -> int:
     """Odd patch side (pixels) holding a disc of ``disc_px`` plus ``margin_px`` on each side."""
     return max(int(np.ceil(disc_px + 2 * margin_px)) | 1, 9)
@@ -247,7 +242,6 @@ class Tracker:
         per_camera: list[Measurements] = []
         details: list[CameraTick] = []
         healths: list[CameraHealth] = []
-        jobs: list[tuple[int, Frame]] = []
         for c, (cam, frame) in enumerate(zip(self.cameras, frames, strict=True)):
             name = self.names[c]
             if frame is None or not newer[c] or t - frame.timestamp > self.config.max_skew_s:
@@ -270,16 +264,20 @@ class Tracker:
                 )
             self._ok[c] += 1
             self._last_ts[c] = frame.timestamp
-            jobs.append((c, frame))
-            per_camera.append(Measurements.empty(t))  # filled in below
-            details.append(CameraTick(name, t, None, None, False))
-            healths.append(CameraHealth(name))
-        for (c, frame), (blobs, found, full) in zip(jobs, self._camera_ticks(jobs, use_full), strict=True):
-            name = self.names[c]
-            per_camera[c] = self._measure(frame, found)
-            details[c] = CameraTick(name, frame.timestamp, blobs, found, full)
-            healths[c] = CameraHealth(
-                name, self._ok[c], self._missing[c], self._stale[c], True, len(blobs), found.unmatched, len(found)
+            blobs, found, full = self._camera_tick(c, frame, use_full)
+            per_camera.append(self._measure(frame, found))
+            details.append(CameraTick(name, frame.timestamp, blobs, found, full))
+            healths.append(
+                CameraHealth(
+                    name,
+                    self._ok[c],
+                    self._missing[c],
+                    self._stale[c],
+                    True,
+                    len(blobs),
+                    found.unmatched,
+                    len(found),
+                )
             )
         update = self.tracks.step(t, per_camera)
         self._tick += 1
@@ -311,48 +309,20 @@ class Tracker:
         tr = self.tracks
         return not tr.alive.any() or bool(np.any(tr.alive & ~tr.v_known))
 
-    def _camera_ticks(self, jobs: Sequence[tuple[int, Frame]], full: bool) -> list[tuple[Blobs, Markers, bool]]:
-        """Detect, identify and map the frames of the cameras ``jobs`` names (``(camera, frame)``).
+    def _camera_tick(self, c: int, frame: Frame, full: bool) -> tuple[Blobs, Markers, bool]:
+        """Detect, identify and map one camera's frame.
 
-        Windowed detection (patches around the predicted discs, every camera's in one
-        :func:`~vision.detect.refine_many` call) falls back to the whole frame for a camera when a
-        robot it saw at the previous tick is not found where it was predicted, or when its search
-        finds a blob nothing explains. Returns per job the blobs, the markers and whether the
-        whole frame was searched.
+        Windowed detection (patches around the predicted discs) falls back to the whole frame
+        when a robot this camera saw at the previous tick is not found where it was predicted.
+        Returns the blobs, the markers and whether the whole frame was searched.
         """
-        gains = []
-        for c, frame in jobs:
-            if self._gains[c] is None:
-                self._gains[c] = frame_gains(frame.image)
-            gains.append(self._gains[c])
-        step = self.config.search_downscale
-        searches = [
-            search_candidates(f.image, self.table, self.find_config, step, g) for (_, f), g in zip(jobs, gains, strict=True)
-        ]
-        out: list[tuple[Blobs, Markers, bool] | None] = [None] * len(jobs)
-        if not full and jobs:
-            predicted = [self._predicted_pixels(c, f.timestamp) for c, f in jobs]
-            windowed = refine_many(
-                [f.image for _, f in jobs], [tg for tg, _ in predicted], self.table, self.window_config, gains
-            )
-            for k, ((c, _), (targets, expected), blobs) in enumerate(zip(jobs, predicted, windowed, strict=True)):
-                found = self.identifier.identify(blobs, self.planes[c])
-                known = np.concatenate([targets, blobs.uv, self._clutter[c]])
-                if _all_in(expected, found.ids) and not _far_from(searches[k], known, self._explained_px).any():
-                    out[k] = (blobs, found, False)
-        done: list[tuple[Blobs, Markers, bool]] = []
-        for k, (c, frame) in enumerate(jobs):
-            result = out[k]
-            if result is None:
-                blobs = detect(frame.image, self.table, self.find_config, gains=gains[k])
-                found = self.identifier.identify(blobs, self.planes[c])
-                seen = np.concatenate([found.body_uv, found.head_uv])
-                self._clutter[c] = searches[k][_far_from(searches[k], seen, self._explained_px)]
-                result = (blobs, found, True)
-            if self._tick % self.config.white_balance_every == 0:
-                self._gains[c] = self._top_gains(frame.image, result[1])
-            done.append(result)
-        return done
+        gains = self._gains[c]
+        if gains is None:
+            gains = self._gains[c] = frame_gains(frame.image)
+        blobs, found, full = self._detect(c, frame, full, gains)
+        if self._tick % self.config.white_balance_every == 0:
+            self._gains[c] = self._top_gains(frame.image, found)
+        return blobs, found, full
 
     def _top_gains(self, image: np.ndarray, found: Markers) -> np.ndarray:
         """White-balance gains that make the tops of the robots ``found`` grey.
@@ -381,6 +351,22 @@ class Tracker:
             if np.count_nonzero((top >= 20) & (top <= 250)) >= 16:
                 return neutral_gains(samples.reshape(-1, 1, 3), fraction=0.5)
         return frame_gains(image)
+
+    def _detect(self, c: int, frame: Frame, full: bool, gains: np.ndarray) -> tuple[Blobs, Markers, bool]:
+        """:meth:`_camera_tick`'s detection and identification with the white balance ``gains``."""
+        plane = self.planes[c]
+        search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale, gains)
+        if not full:
+            targets, expected = self._predicted_pixels(c, frame.timestamp)
+            blobs = detect(frame.image, self.table, self.window_config, targets=targets, gains=gains)
+            found = self.identifier.identify(blobs, plane)
+            known = np.concatenate([targets, blobs.uv, self._clutter[c]])
+            if np.isin(expected, found.ids).all() and not _far_from(search, known, self._explained_px).any():
+                return blobs, found, False
+        blobs = detect(frame.image, self.table, self.find_config, gains=gains)
+        found = self.identifier.identify(blobs, plane)
+        self._clutter[c] = search[_far_from(search, np.concatenate([found.body_uv, found.head_uv]), self._explained_px)]
+        return blobs, found, True
 
     def _measure(self, frame: Frame, found: Markers) -> Measurements:
         xy, theta, err = poses_from_plane(
