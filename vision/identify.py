@@ -190,14 +190,13 @@ class Identifier:
         keep = cost[rows, cols] < _BIG
         rows, cols = rows[keep], cols[keep]
         bi, hi_ = b[rows], h[cols]
-        used = np.unique(np.concatenate([bi, hi_]))
         return Markers(
             ids=ids[rows, cols],
             body_uv=blobs.uv[bi],
             head_uv=blobs.uv[hi_],
             body_blob=bi,
             head_blob=hi_,
-            unmatched=n - used.size,
+            unmatched=n - 2 * bi.size,  # a blob is a body or a heading candidate, never both
             body_xyz=plane[bi],
             head_xyz=plane[hi_],
             footprint_m=footprint[bi],
