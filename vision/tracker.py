@@ -146,6 +146,11 @@ def _far_from(points: np.ndarray, known: np.ndarray, radius: float) -> np.ndarra
     return d2.min(axis=1) > radius * radius
 
 
+def _all_in(ids: np.ndarray, among: np.ndarray) -> bool:
+    """Whether every id of ``ids`` is among ``among`` (``np.isin(...).all()`` for a few dozen ids)."""
+    return bool((ids[:, None] == among[None, :]).any(axis=1).all()) if ids.size else True
+
+
 def _patch(disc_px: float, margin_px: float) -> int:
     """Odd patch side (pixels) holding a disc of ``disc_px`` plus ``margin_px`` on each side."""
     return max(int(np.ceil(disc_px + 2 * margin_px)) | 1, 9)
@@ -361,7 +366,7 @@ class Tracker:
             blobs = detect(frame.image, self.table, self.window_config, targets=targets, gains=gains)
             found = self.identifier.identify(blobs, plane)
             known = np.concatenate([targets, blobs.uv, self._clutter[c]])
-            if np.isin(expected, found.ids).all() and not _far_from(search, known, self._explained_px).any():
+            if _all_in(expected, found.ids) and not _far_from(search, known, self._explained_px).any():
                 return blobs, found, False
         blobs = detect(frame.image, self.table, self.find_config, gains=gains)
         found = self.identifier.identify(blobs, plane)
@@ -389,25 +394,25 @@ class Tracker:
         if rows.size == 0:
             return np.empty((0, 2)), np.empty(0, np.int64)
         xy, theta = tr.predict(t)
-        h = self.markers.height_m
+        m = rows.size
+        # Body and heading disc centres on the marker plane, world frame (metres).
+        pts = np.empty((2 * m, 3))
+        pts[:, 2] = self.markers.height_m
+        pts[:m, :2] = xy[rows]
         d = self.markers.heading_offset_m
-        body = np.column_stack([xy[rows], np.full(rows.size, h)])
-        head = body.copy()
-        head[:, 0] += d * np.cos(theta[rows])
-        head[:, 1] += d * np.sin(theta[rows])
+        th = theta[rows]
+        pts[m:, 0] = pts[:m, 0] + d * np.cos(th)
+        pts[m:, 1] = pts[:m, 1] + d * np.sin(th)
         cam = self.cameras[c]
-        uv = cam.world_to_image(np.concatenate([body, head]))
+        uv = cam.world_to_image(pts)
         w, hh = cam.image_size
         margin = self.window_config.patch_px / 2
-
-        def within(e: float) -> np.ndarray:
-            with np.errstate(invalid="ignore"):
-                return (uv[:, 0] >= e) & (uv[:, 0] <= w - 1 - e) & (uv[:, 1] >= e) & (uv[:, 1] <= hh - 1 - e)
-
-        near = within(0.0)
-        well = within(margin)
+        u, v = uv[:, 0], uv[:, 1]
+        with np.errstate(invalid="ignore"):
+            near = (u >= 0.0) & (u <= w - 1) & (v >= 0.0) & (v <= hh - 1)
+            well = (u >= margin) & (u <= w - 1 - margin) & (v >= margin) & (v <= hh - 1 - margin)
         saw = (tr.cameras_last[rows] >> c) & 1 == 1
-        expected = tr.ids[rows][saw & well[: rows.size] & well[rows.size :]]
+        expected = tr.ids[rows][saw & well[:m] & well[m:]]
         return uv[near], expected
 
     # ------------------------------------------------------------------ streams
