@@ -507,12 +507,14 @@ class Fleet:
         self._record_previous_tick()
         self._tick += 1
         self._sent_at = time.monotonic()
-        for thread, (left, right) in zip(self._threads, array.tolist(), strict=True):
-            if self.config.write_ahead:
+        rows = array.tolist()
+        if self.config.write_ahead:  # every write first: no robot thread woken yet competes with them
+            for thread, (left, right) in zip(self._threads, rows, strict=True):
                 try:
                     thread.robot.write_ahead_wheel_speeds(left, right)
                 except RobotError:
                     pass  # the robot's thread sends it and reports the failure
+        for thread, (left, right) in zip(self._threads, rows, strict=True):
             thread.post(self._tick, left, right)
         return self._tick
 

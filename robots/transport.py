@@ -7,11 +7,25 @@ the same way. Every failure of the operating system or of pyserial (``OSError``,
 ``serial.SerialException``, ``termios.error``, an unknown URL scheme) leaves this module as a
 :class:`robots.errors.PortError` that names the port, and the port is closed behind it: the
 caller reopens a new :class:`Transport` to reconnect.
+
+A port that is a non-blocking file descriptor (a device path: a tty, a pty, ``/dev/rfcommN``) is
+read and written on that descriptor directly: one ``select`` and one ``read`` per arrival, one
+``write`` per command. pyserial's own calls cost several system calls and a page of Python each
+(its read changes the port's configuration whenever its timeout changes), and every system call
+that releases the interpreter lock lets another thread take it: the caller then waits up to the
+interpreter's switch interval to get it back. So the write, which on a non-blocking descriptor
+only copies a few bytes into the kernel's buffer (microseconds), keeps the lock (libc's ``write``
+through :class:`ctypes.PyDLL`): a thread that writes every robot's command in turn is not held up
+once per robot. The bytes on the wire are the same; pyserial keeps opening, configuring, flushing
+and closing the port, and serves every URL.
 """
 
 from __future__ import annotations
 
+import ctypes
 import errno
+import os
+import select
 import termios
 import time
 from dataclasses import dataclass
@@ -25,6 +39,36 @@ _BAUDS = (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400)
 _TERMINATORS = (b"\r", b"\n", b"\r\n")
 _OS_FAULTS = (OSError, serial.SerialException, termios.error)
 _TIMEOUT_SLACK = 0.001  # seconds a read may overrun its deadline
+
+
+def _lock_holding_write() -> ctypes._CFuncPtr | None:
+    """libc's ``write(fd, buf, n)`` called without releasing the interpreter lock (None where
+    there is no C library to call)."""
+    try:
+        write = ctypes.PyDLL(None, use_errno=True).write
+    except (OSError, AttributeError):
+        return None
+    write.argtypes = (ctypes.c_int, ctypes.c_char_p, ctypes.c_size_t)
+    write.restype = ctypes.c_ssize_t
+    return write
+
+
+_WRITE = _lock_holding_write()
+
+
+def _write_fd(fd: int, data: bytes) -> int:
+    """Write to a non-blocking descriptor, keeping the interpreter lock; bytes written.
+
+    Raises ``BlockingIOError`` when nothing fits and ``OSError`` on a fault, as :func:`os.write`."""
+    if _WRITE is None:
+        return os.write(fd, data)
+    done = _WRITE(fd, data, len(data))
+    if done < 0:
+        code = ctypes.get_errno()
+        if code == errno.EINTR:
+            return 0
+        raise OSError(code, os.strerror(code))
+    return int(done)
 
 
 @dataclass(frozen=True)
@@ -118,6 +162,15 @@ class Transport:
         except _OS_FAULTS as exc:
             raise PortError(_open_failure(exc), port=port) from exc
         self._timeout = 0.0
+        self._fd = self._direct_fd()
+
+    def _direct_fd(self) -> int | None:
+        """The port's descriptor when it is non-blocking (read and written directly), else None."""
+        try:
+            fd = self._serial.fileno() if self._serial is not None else None
+            return fd if isinstance(fd, int) and fd >= 0 and not os.get_blocking(fd) else None
+        except (AttributeError, *_OS_FAULTS):
+            return None
 
     @property
     def is_open(self) -> bool:
@@ -127,6 +180,17 @@ class Transport:
     def write(self, data: bytes) -> None:
         """Send ``data`` whole; raises :class:`PortError` if the port vanished or is stuck."""
         ser = self._require()
+        fd = self._fd
+        if fd is not None:
+            try:
+                done = _write_fd(fd, data)
+            except BlockingIOError:
+                done = 0  # the output buffer is full: pyserial waits for room, up to write_timeout
+            except OSError as exc:
+                raise self._fault("write failed", exc) from exc
+            if done == len(data):
+                return
+            data = data[done:]
         try:
             sent = ser.write(data)
         except _OS_FAULTS as exc:
@@ -141,6 +205,9 @@ class Transport:
         it); returns ``b""`` when the deadline passed with nothing.
         """
         ser = self._require()
+        fd = self._fd
+        if fd is not None:
+            return self._read_fd(fd, deadline)
         remaining = max(0.0, deadline - time.monotonic())
         try:
             # pyserial reconfigures the port (termios, flock) on every change of its timeout:
@@ -155,6 +222,21 @@ class Transport:
             return first + ser.read(waiting) if waiting else first
         except _OS_FAULTS as exc:
             raise self._fault("read failed", exc) from exc
+
+    def _read_fd(self, fd: int, deadline: float) -> bytes:
+        while True:
+            try:
+                ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+                if not ready:
+                    return b""
+                data = os.read(fd, 4096)
+            except BlockingIOError:
+                continue  # readiness without data (another reader took it): wait on
+            except OSError as exc:
+                raise self._fault("read failed", exc) from exc
+            if not data:  # ready but empty: the device is gone (pyserial says the same)
+                raise self._fault("read failed: the device reports data but returns none", None)
+            return data
 
     def fileno(self) -> int | None:
         """The open port's file descriptor, or None (a URL without one, or closed)."""
@@ -177,6 +259,7 @@ class Transport:
     def close(self) -> None:
         """Close the port; closing twice is harmless."""
         ser, self._serial = self._serial, None
+        self._fd = None
         if ser is not None:
             try:
                 ser.close()
