@@ -5,7 +5,9 @@ the lab's wait for the frames after its trigger, vision (tracker), control (re-r
 recording), the driver's send call and recording. Frame-to-command latency from the frames'
 delivery to the lab (median, p99), and from their capture (rendering included). The lab process's
 CPU share of one core at real time (its whole process time: tracker, control, driver threads,
-ticker, recording; the world is another process). Robot-side command jitter (interval between D
+ticker, recording; the world is another process), and how it splits between the loop's own
+thread (vision tick: tracker, control, recording), the command ticker and the driver's robot
+threads (from each thread's run time in ``/proc/self/task/*/schedstat``). Robot-side command jitter (interval between D
 commands arriving at the emulators minus 80 ms, measured in the world process) beside the lab-side
 jitter of the ticker's send calls. ``--fast`` (simulated clock, world inline, rendering included)
 against real time.
@@ -14,17 +16,20 @@ Run: ``python bench/loop.py [--seconds S] [--busy N] [--robots 7 30] [--compare]
 run takes ``S`` seconds plus the world's start; ``--busy N`` runs them again beside N CPU-bound
 processes (ended on exit). ``--compare`` runs, in real time, the measures that hold the command
 period one after the other, from none (the interpreter's default 5 ms switch interval, robot threads
-that write their own commands, the ordinary scheduling policy) to all.
+that write their own commands, the ordinary scheduling policy) to all (the demo's default).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections import defaultdict
 from pathlib import Path
 
 # This folder holds bench/control.py and bench/robots.py: keep it off the path, or they would
@@ -42,11 +47,11 @@ from recordings.reader import RunLog  # noqa: E402
 
 BUSY = "while True: pass"
 
-#: ``--compare``: (name, switch interval s, write-ahead, SCHED_FIFO: "" none, "io" robots, ticker and
-#: driver threads, "all" the vision tick too), each step adding one measure; the last, write-ahead,
-#: is an option the demo does not take.
-STEPS = (("none", 0.005, False, ""), ("switch 1 ms", 0.001, False, ""), ("+ FIFO io", 0.001, False, "io"),
-         ("+ FIFO vision", 0.001, False, "all"), ("+ write-ahead", 0.001, True, "all"))
+#: ``--compare``: (name, switch interval s, write-ahead, real-time scheduling: "" none, "all" the
+#: robots, ticker and driver threads on SCHED_FIFO and the vision tick and renderer at a lower nice
+#: value), each step adding one measure; the last, write-ahead, is the driver's default.
+STEPS = (("none", 0.005, False, ""), ("switch 1 ms", 0.001, False, ""), ("+ FIFO io, nice", 0.001, False, "all"),
+         ("+ write-ahead", 0.001, True, "all"))
 
 
 class Timed:
@@ -70,6 +75,51 @@ class Timed:
         setattr(obj, name, timed)
 
 
+class ThreadCPU:
+    """Run time (s) of this process's threads by role, sampled from ``/proc/self/task/*/schedstat``
+    every ``every`` seconds until :meth:`stop` (a thread's last sample stands for it once it ends)."""
+
+    ROLES = (("flocklab-command-ticker", "ticker"), ("khepera ", "driver"), ("MainThread", "loop"))
+
+    def __init__(self, every: float = 0.2) -> None:
+        self._first = self._sample()
+        self._last = dict(self._first)
+        self._names: dict[int, str] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(every,), name="bench-cpu-sampler", daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _sample() -> dict[int, int]:
+        out = {}
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid}/schedstat") as f:
+                    out[int(tid)] = int(f.read().split()[0])
+            except (OSError, ValueError, IndexError):
+                pass  # the thread ended meanwhile
+        return out
+
+    def _run(self, every: float) -> None:
+        while True:
+            self._names.update({t.native_id: t.name for t in threading.enumerate() if t.native_id is not None})
+            self._last.update(self._sample())
+            if self._stop.wait(every):
+                return
+
+    def stop(self) -> dict[str, float]:
+        """Seconds of run time per role (``loop``, ``ticker``, ``driver``, ``other``) since the start."""
+        self._stop.set()
+        self._thread.join()
+        self._last.update(self._sample())
+        roles: dict[str, float] = defaultdict(float)
+        for tid, ns in self._last.items():
+            name = self._names.get(tid, "")
+            role = next((r for prefix, r in self.ROLES if name.startswith(prefix)), "other")
+            roles[role] += 1e-9 * (ns - self._first.get(tid, 0))
+        return roles
+
+
 def _q(values, q: float) -> float:
     return 1e3 * float(np.quantile(values, q)) if len(values) else float("nan")
 
@@ -82,8 +132,6 @@ def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str,
                         robots=kind) as rig:
         if step is not None:
             rig.settings = dataclasses.replace(rig.settings, switch_interval=step[1])
-            if step[3] == "io":
-                rig.settings = dataclasses.replace(rig.settings, vision_priority=None)
             rig.fleet.config = dataclasses.replace(rig.fleet.config, write_ahead=step[2])
         path = folder / f"loop-{robots}-{tag}.mcap"
         manifest = loop_manifest("bench", rig.settings, rig.parts.vehicle, cameras=[c.name for c in rig.cameras])
@@ -94,8 +142,10 @@ def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str,
         recording = Timed(rig.parts.recording, "record_tick")
         wall = time.perf_counter()
         cpu = time.process_time()
+        threads = ThreadCPU()
         s = run_loop(rig.parts, rig.settings, clock)
         cpu = time.process_time() - cpu
+        roles = threads.stop()
         wall = time.perf_counter() - wall
         render = np.array(rig.render_seconds())
         jmed, jp99 = command_jitter(rig.command_arrivals(), rig.settings.command_period)
@@ -112,6 +162,7 @@ def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str,
         "vision_ms": 1e3 * vision.total / ticks, "control_ms": 1e3 * control / ticks,
         "driver_ms": 1e3 * driver.total / max(driver.calls, 1), "recording_ms": 1e3 * recording.total / ticks,
         "sim_s": s.sim_time, "wall_s": wall, "cpu_share": cpu / s.sim_time,
+        **{f"cpu_{role}": roles[role] / s.sim_time for role in ("loop", "ticker", "driver", "other")},
         "lat_med_ms": 1e3 * (s.latency_median or 0), "lat_p99_ms": 1e3 * (s.latency_p99 or 0),
         "cap_med_ms": 1e3 * (s.capture_latency_median or 0), "cap_p99_ms": 1e3 * (s.capture_latency_p99 or 0),
         "misses": s.deadline_misses, "jitter_p99_ms": float("nan") if jp99 is None else 1e3 * jp99,
@@ -151,19 +202,23 @@ def main() -> None:
             rows.append((robots, "fast sim", measure(robots, args.seconds, True, folder, "sim", kind="simulated")))
     print(f"{'robots':>6} {'clock':>13} {'world':>7} | {'render':>6} {'wait':>6} {'vision':>6} {'control':>7} "
           f"{'driver':>6} {'record':>6} ms/tick | {'lat med':>7} {'p99':>6} | {'cap med':>7} {'p99':>6} ms | "
-          f"{'lab CPU':>7} | {'speed':>6} | {'jitter robot med':>16} {'p99':>6} {'send p99':>8} ms | misses  E/d^2")
+          f"{'lab CPU':>7} {'loop':>5} {'tick':>4} {'drv':>5} {'oth':>4} | {'speed':>6} | {'jitter robot med':>16} {'p99':>6} {'send p99':>8} ms | misses  E/d^2")
     for robots, clock, m in rows:
         rt = not clock.startswith("fast")
         nan = float("nan")
         print(f"{robots:>6} {clock:>13} {m['world']:>7} | {m['render_ms']:6.2f} {m['wait_ms']:6.2f} "
               f"{m['vision_ms']:6.2f} {m['control_ms']:7.2f} {m['driver_ms']:6.2f} {m['recording_ms']:6.2f}         | "
               f"{m['lat_med_ms']:7.2f} {m['lat_p99_ms']:6.2f} | {m['cap_med_ms']:7.2f} {m['cap_p99_ms']:6.2f}    | "
-              f"{100 * m['cpu_share'] if rt else nan:6.1f}% | {m['sim_s'] / m['wall_s']:5.1f}x | "
+              f"{100 * m['cpu_share'] if rt else nan:6.1f}% {100 * m['cpu_loop'] if rt else nan:5.1f} "
+              f"{100 * m['cpu_ticker'] if rt else nan:4.1f} {100 * m['cpu_driver'] if rt else nan:5.1f} "
+              f"{100 * m['cpu_other'] if rt else nan:4.1f} | {m['sim_s'] / m['wall_s']:5.1f}x | "
               f"{m['jitter_med_ms'] if rt else nan:16.2f} {m['jitter_p99_ms'] if rt else nan:6.2f} "
               f"{m['send_jitter_p99_ms'] if rt else nan:8.2f}    | {m['misses']:6d}  {m['E']:.4f}")
     print("render: per vision tick, both cameras (world process: its whole answer to the trigger). wait: the lab's")
     print("  wait for the frames after its trigger (real time). lat: frames delivered -> commands ready; cap: captured")
-    print("  -> commands ready (rendering included). lab CPU: the lab process's CPU time per second of run (one core).")
+    print("  -> commands ready (rendering included). lab CPU: the lab process's CPU time per second of run (one core);")
+    print("  of it, %: loop (its own thread: vision tick, control, recording), tick (command ticker), drv (driver's")
+    print("  robot threads), oth (the rest: this bench's sampler, the interpreter's other threads).")
     print("  jitter robot: |interval - 80 ms| between D commands at the emulators; send: between the ticker's sends.")
     print("fast sim: simulated robots (robots.simulated.SimulatedFleet, no pty) on the simulated clock.")
 

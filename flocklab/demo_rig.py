@@ -53,10 +53,13 @@ from vision.frames import Frame
 from vision.markers import MarkerConfig
 from vision.tracker import Tracker, TrackerConfig
 
-#: ``SCHED_FIFO`` priorities of a real-time demo: the emulated robots (hardware stand-ins) above the
-#: command ticker above the driver's robot threads (each ticker tick wakes every one of them) above
-#: the loop's vision tick above the world's renderer.
-ROBOT_PRIORITY, TICKER_PRIORITY, DRIVER_PRIORITY, VISION_PRIORITY, RENDER_PRIORITY = 40, 30, 20, 10, 5
+#: ``SCHED_FIFO`` priorities of a real-time demo's threads that sleep almost all the time: the
+#: emulated robots (hardware stand-ins) above the command ticker above the driver's robot threads
+#: (each ticker tick wakes every one of them).
+ROBOT_PRIORITY, TICKER_PRIORITY, DRIVER_PRIORITY = 40, 30, 20
+#: Nice values of its threads that compute for milliseconds (the loop's vision tick, the world's
+#: renderer): preferred to busy processes, without keeping the kernel's workers off a processor.
+VISION_NICE, RENDER_NICE = -10, -10
 
 __all__ = ["BASE_ROBOTS", "BASE_TABLE_M", "DemoFault", "DemoRig", "build_demo_rig", "command_jitter", "demo_scenario",
            "table_for"]
@@ -288,10 +291,10 @@ def build_demo_rig(
         The loop's periods, s.
     realtime:
         In real time, where the system allows it (Linux, ``CAP_SYS_NICE``): the emulated robots'
-        threads, the command ticker, the driver's robot threads and the loop's vision tick run on
-        ``SCHED_FIFO``
-        (:mod:`robots.realtime`), so the command period holds on a busy machine. Refused, they
-        keep the ordinary policy (the loop logs why).
+        threads, the command ticker and the driver's robot threads run on ``SCHED_FIFO``, the
+        loop's vision tick and the world's renderer at a lower nice value (:mod:`robots.realtime`),
+        so the command period holds on a busy machine. Refused, they keep the ordinary policy
+        (the loop logs why).
 
     Raises
     ------
@@ -323,7 +326,7 @@ def build_demo_rig(
         convergence_threshold=sc.convergence_threshold, collision_distance=sc.robot.diameter_m,
         name=f"demo-{sc.name}", seed=sc.seed,
         ticker_priority=TICKER_PRIORITY if realtime and not simulated else None,
-        vision_priority=VISION_PRIORITY if realtime and not simulated else None)
+        vision_nice=VISION_NICE if realtime and not simulated else None)
     rig = DemoRig(parts=None, settings=settings, scenario=sc, fleet=None,  # type: ignore[arg-type]
                   cameras=layout.cameras, markers=layout.markers, table=layout.table, faults=tuple(faults))
     try:
@@ -337,7 +340,7 @@ def build_demo_rig(
             rig.process = WorldProcess(sc, start=clock.to_monotonic(0.0), faults=faults,  # type: ignore[attr-defined]
                                        degradations=degradations, frame_timeout=settings.vision_period, layout=layout,
                                        robot_priority=ROBOT_PRIORITY if realtime else None,
-                                       render_priority=RENDER_PRIORITY if realtime else None)
+                                       render_nice=RENDER_NICE if realtime else None)
             paths = rig.process.paths
             sources = [SharedFrameSource(rig.process, k) for k in range(len(layout.cameras))]
         if robots == "simulated":

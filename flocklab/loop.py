@@ -24,9 +24,11 @@ ticker sends whatever is there at each deadline. OpenCV and numpy release the in
 the interpreter's switch interval is shortened during the run (``switch_interval``) so that Python
 work of the vision tick hands over to the waking ticker within a millisecond. With
 ``ticker_priority`` the ticker's thread runs on ``SCHED_FIFO``: the operating system wakes it at
-its deadline ahead of every ordinary process of a busy machine; with ``vision_priority`` so does the
-loop's own thread (the vision tick) during the run, below the ticker. On the simulated clock both
-schedules run in turn in one thread, deterministically.
+its deadline ahead of every ordinary process of a busy machine. The loop's own thread (the vision
+tick, which computes for milliseconds) gets a lower nice value instead (``vision_nice``): on
+``SCHED_FIFO`` it would keep the kernel's workers, which carry the commands' bytes to the serial
+lines, off its processor (:mod:`robots.realtime`). On the simulated clock both schedules run in
+turn in one thread, deterministically.
 
 Supervision: a camera that fails (returns None or raises) is reported and the run goes on; its
 robots' poses go stale and they stop. A robot whose link is lost is reported (an event) and the
@@ -57,7 +59,7 @@ from flocklab.clock import Clock
 from flocklab.lab_control import ControlInput, LocalControl
 from flocklab.supervision import CameraWatch, LinkWatch, stop_on_signals
 from recordings.from_control import event_payload
-from robots.realtime import realtime_policy, realtime_threads, restore_policy
+from robots.realtime import nice_threads, realtime_threads, thread_nice
 from robots.safety import StopReport
 from vision.poses import PoseSet
 
@@ -141,10 +143,11 @@ class LoopSettings:
         In real time, run the command ticker's thread on ``SCHED_FIFO`` at this priority (1..99,
         :mod:`robots.realtime`); ``None``: the ordinary policy. Refused by the system, the run goes
         on with the ordinary policy and an event says why.
-    vision_priority:
-        In real time, run the loop's own thread (the vision tick: tracker, control, recording) on
-        ``SCHED_FIFO`` at this priority during the run (below ``ticker_priority``); its policy is
-        restored at the end. ``None``: the ordinary policy.
+    vision_nice:
+        In real time, run the loop's own thread (the vision tick: tracker, control, recording) at
+        this nice value during the run (-20..19; below the current one needs ``CAP_SYS_NICE``), so
+        that busy processes do not hold it off its processor while it holds the interpreter lock;
+        restored at the end. ``None``: unchanged. Refused, the run goes on and an event says why.
     switch_interval:
         The interpreter's switch interval during a real-time run, s: the longest a waking ticker
         waits for the interpreter lock while another thread computes.
@@ -169,7 +172,7 @@ class LoopSettings:
     name: str = "lab"
     seed: int | None = None
     ticker_priority: int | None = None
-    vision_priority: int | None = None
+    vision_nice: int | None = None
     switch_interval: float = 0.001
 
     def __post_init__(self) -> None:
@@ -470,7 +473,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     rate_window: list[float] = []
     error: BaseException | None = None
     report: StopReport | None = None
-    policy = None  # the loop thread's scheduling before the run, when it was raised
+    nice = None  # the loop thread's nice value before the run, when it was changed
 
     def log_events(evs: list[dict[str, Any]]) -> None:
         events_all.extend(evs)
@@ -483,11 +486,11 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                 ticker.started_up.wait()
                 if ticker.priority_error:
                     log_events([event_payload("warning", "realtime", f"command ticker: {ticker.priority_error}")])
-                if settings.vision_priority is not None:
-                    policy = realtime_policy()
-                    why = realtime_threads([0], settings.vision_priority)
+                if settings.vision_nice is not None:
+                    nice = thread_nice()
+                    why = nice_threads([0], settings.vision_nice)
                     if why:
-                        policy = None
+                        nice = None
                         log_events([event_payload("warning", "realtime", f"vision tick: {why}")])
             while True:
                 due = vision.due if ticker is not None else min(vision.due, command.due)
@@ -600,8 +603,8 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
         if ticker is not None and ticker.is_alive():
             ticker.join()  # the ticker's last command goes out before the stop
         sys.setswitchinterval(switch_interval)
-        if policy is not None:
-            restore_policy(policy)
+        if nice is not None:
+            nice_threads([0], nice)
         try:
             report = parts.link.halt()
         except Exception as exc:  # the report below says the stop failed

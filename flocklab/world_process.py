@@ -45,7 +45,7 @@ import numpy as np
 
 from flocklab import scenario as scen
 from flocklab.demo_world import DemoFault, DemoLayout, DemoWorld, demo_layout
-from robots.realtime import realtime_threads
+from robots.realtime import nice_threads, realtime_threads
 from robots.responder import Received
 from vision.degrade import Degradations
 from vision.frames import Frame
@@ -115,7 +115,7 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
                 robots = [t for t in threading.enumerate() if t.name.startswith("khepera-emulator-")]
                 why = realtime_threads(robots, msg[1])
                 if why is None and msg[2] is not None:
-                    why = realtime_threads([0], msg[2])  # the renderer, this thread
+                    why = nice_threads([0], msg[2])  # the renderer, this thread
                 ctrl.send(("priority", why))
             elif msg[0] == "received":
                 ctrl.send(("received", [e.received for e in world.emulators]))
@@ -159,10 +159,12 @@ class WorldProcess:
         Run the emulated robots' serving threads on ``SCHED_FIFO`` at this priority (they stand
         in for robots with processors of their own, which the lab's load does not slow down);
         ``None``: the ordinary policy. :attr:`priority_error` says why when the system refused.
-    render_priority:
-        With ``robot_priority``, the renderer's thread too (below the robots): the thread that
-        holds the world's interpreter lock while it renders then does not wait for a processor
-        while a robot's thread waits for the lock.
+    render_nice:
+        With ``robot_priority``, run the renderer's thread at this nice value: the thread that holds
+        the world's interpreter lock while it renders then waits little for a processor on a busy
+        machine while a robot's thread waits for the lock. Not ``SCHED_FIFO``: a renderer there
+        would keep the kernel's workers that carry the commands' bytes through the ptys off its
+        processor (:mod:`robots.realtime`).
 
     Raises
     ------
@@ -173,7 +175,7 @@ class WorldProcess:
     def __init__(self, scenario: scen.Scenario, *, start: float, faults: Sequence[DemoFault] = (),
                  degradations: Degradations | None = None, frame_timeout: float = 0.1,
                  start_timeout: float = 60.0, layout: DemoLayout | None = None,
-                 robot_priority: int | None = None, render_priority: int | None = None) -> None:
+                 robot_priority: int | None = None, render_nice: int | None = None) -> None:
         self.start = float(start)
         self.frame_timeout = float(frame_timeout)
         lay = layout if layout is not None else demo_layout(scenario.agents)
@@ -210,7 +212,7 @@ class WorldProcess:
             self.paths: list[str] = list(reply[1])
             self.truth_xy, self.truth_theta = reply[2], reply[3]
             self.priority_error = (None if robot_priority is None
-                                   else self.robots_realtime(robot_priority, render_priority))
+                                   else self.robots_realtime(robot_priority, render_nice))
         except BaseException:
             self.close()
             raise
@@ -273,14 +275,14 @@ class WorldProcess:
         """A copy of the image in ``slot`` of ``camera``'s double buffer."""
         return _slot(self._shm.buf, self._layout, camera, slot).copy()
 
-    def robots_realtime(self, priority: int, render_priority: int | None = None) -> str | None:
+    def robots_realtime(self, priority: int, render_nice: int | None = None) -> str | None:
         """Put the emulated robots' serving threads on ``SCHED_FIFO`` at ``priority`` (they stand in
-        for robots with processors of their own), and the renderer at ``render_priority`` when
-        given; ``None``, or why not."""
+        for robots with processors of their own), and the renderer at nice value ``render_nice``
+        when given; ``None``, or why not."""
         if self.dead is not None:
             raise WorldProcessError(self.dead)
         with self._lock:
-            self._ctrl.send(("priority", int(priority), render_priority))
+            self._ctrl.send(("priority", int(priority), render_nice))
             return self._wait_ctrl(10.0, "a request for real-time robots")[1]
 
     def received(self) -> list[list[Received]]:

@@ -10,12 +10,13 @@ nothing worth measuring (``bench/robots.py``).
 
 Each robot thread holds a mailbox of one command: :meth:`Fleet.send` overwrites it, so a robot
 that fell behind skips to the newest command instead of working through a backlog. With
-``FleetConfig.write_ahead`` (off by default) :meth:`Fleet.send` also writes each command's first
-attempt itself, one write per robot whose link is idle (:meth:`robots.link.Link.write_ahead`):
-the commands leave together at the caller's deadline, not when each of the robot threads gets
-the processor and the interpreter lock; the robot's thread then only waits for the reply and
-retries when there is none. A robot whose
-commands stop arriving for ``watchdog_timeout`` seconds is stopped by its own thread.
+``FleetConfig.write_ahead`` (the default) :meth:`Fleet.send` first writes each command's first
+attempt itself, one write per robot whose link is idle (:meth:`robots.link.Link.write_ahead`),
+and only then wakes the robots' threads: the commands leave together at the caller's deadline,
+not when each of the robot threads gets the processor and the interpreter lock (at 30 robots
+that spread them over tens of milliseconds); the robot's thread then only waits for the reply
+and retries when there is none. A robot whose commands stop arriving for ``watchdog_timeout``
+seconds is stopped by its own thread.
 
 :meth:`Fleet.send` quantises with :meth:`robots.model.KheperaModel.wheel_commands`, the simulator's
 algorithm, and holds each robot's carried rounding error from tick to tick. A robot's carry is
@@ -79,8 +80,9 @@ class FleetConfig:
         the ordinary policy and :attr:`Fleet.priority_error` says why.
     write_ahead:
         The thread that calls :meth:`Fleet.send` writes every robot's command itself, one write
-        each, and each robot's thread only waits for the reply (and retries); ``False`` (the
-        default): each robot's thread writes its own command when it gets to run.
+        each, before it wakes any robot's thread, and each robot's thread only waits for the reply
+        (and retries): the commands leave together at the caller's deadline. ``False``: each
+        robot's thread writes its own command when it gets the processor and the interpreter lock.
     """
 
     robot: KheperaConfig = field(default_factory=KheperaConfig)
@@ -91,7 +93,7 @@ class FleetConfig:
     history: int = 2000
     guardian: GuardianConfig | None = None
     thread_priority: int | None = None
-    write_ahead: bool = False
+    write_ahead: bool = True
 
     def __post_init__(self) -> None:
         for name in ("period", "watchdog_timeout", "lost_after", "stop_timeout"):

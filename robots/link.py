@@ -22,13 +22,12 @@ commands on top of it. The policy (described with the protocol in ``docs/khepera
 
 from __future__ import annotations
 
+import statistics
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
-
-import numpy as np
 
 from robots import protocol
 from robots.errors import (
@@ -292,12 +291,12 @@ class Link:
 
     def stats(self) -> LinkStats:
         """A snapshot of the link's health."""
-        rtts = np.array(list(self._rtts), dtype=np.float64)  # list(): one atomic copy
+        rtts = list(self._rtts)  # one atomic copy (a loop reads every robot's stats every tick)
         return LinkStats(
             port=self.port,
             connected=self._transport is not None,
-            rtt_last=float(rtts[-1]) if rtts.size else float("nan"),
-            rtt_median=float(np.median(rtts)) if rtts.size else float("nan"),
+            rtt_last=rtts[-1] if rtts else float("nan"),
+            rtt_median=statistics.median(rtts) if rtts else float("nan"),
             last_contact=self._last_contact,
             last_error=self._last_error,
             **self._counts,

@@ -6,6 +6,12 @@ serving thread reading it. These threads sleep almost all the time, so they take
 others. It needs the ``CAP_SYS_NICE`` capability (or an ``rtprio`` limit); without it the threads
 keep the ordinary policy and the caller is told why.
 
+A thread that computes for milliseconds at a time (a vision tick, a renderer) must not be on
+``SCHED_FIFO``: while it runs it keeps ordinary threads off its processor, the kernel's own
+workers among them, and those move the bytes written to a pseudo-terminal (or a USB serial
+adapter) to its reader. Such a thread gets a lower nice value instead (:func:`nice_threads`): the
+ordinary scheduler then prefers it to busy processes, and still runs the kernel's workers.
+
 >>> from robots.realtime import realtime_threads
 >>> realtime_threads([], 10) is None
 True
@@ -16,18 +22,6 @@ from __future__ import annotations
 import os
 import threading
 from collections.abc import Iterable
-
-
-def realtime_policy() -> tuple[int, int] | None:
-    """The calling thread's scheduling policy and priority now (``None`` where not available)."""
-    if not hasattr(os, "sched_getscheduler"):
-        return None
-    return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
-
-
-def restore_policy(policy: tuple[int, int]) -> None:
-    """Put the calling thread back on a policy :func:`realtime_policy` returned."""
-    os.sched_setscheduler(0, policy[0], os.sched_param(policy[1]))
 
 
 def realtime_threads(threads: Iterable[threading.Thread | int], priority: int) -> str | None:
@@ -50,4 +44,30 @@ def realtime_threads(threads: Iterable[threading.Thread | int], priority: int) -
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
         except (PermissionError, ProcessLookupError, OSError) as exc:
             return f"real-time scheduling: {type(exc).__name__}: {exc}"
+    return None
+
+
+def thread_nice() -> int:
+    """The calling thread's nice value now."""
+    return os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+
+
+def nice_threads(threads: Iterable[threading.Thread | int], nice: int) -> str | None:
+    """Set each thread's nice value (-20..19; a started :class:`threading.Thread`, or a native
+    thread id; 0 is the calling thread). Below the current value it needs ``CAP_SYS_NICE``.
+
+    Returns
+    -------
+    ``None`` when every thread got it, else why not (the first failure; the rest are not tried).
+    """
+    if not -20 <= nice <= 19:
+        return f"nice value {nice} not in -20..19"
+    for thread in threads:
+        tid = thread if isinstance(thread, int) else thread.native_id
+        if tid is None:
+            continue  # not started
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid or threading.get_native_id(), nice)
+        except (PermissionError, ProcessLookupError, OSError) as exc:
+            return f"nice {nice}: {type(exc).__name__}: {exc}"
     return None
