@@ -1,0 +1,68 @@
+"""Thread scheduling helpers (robots.realtime) and the transport's direct path on a real pty."""
+
+from __future__ import annotations
+
+import os
+import select
+import threading
+import time
+import tty
+
+import pytest
+
+from robots.realtime import nice_threads, thread_nice
+from robots.transport import Transport
+
+
+def test_nice_threads_sets_one_thread_and_leaves_the_caller():
+    before = thread_nice()
+    seen: list[int] = []
+    errors: list[str | None] = []
+    ready, done = threading.Event(), threading.Event()
+
+    def worker() -> None:
+        ready.set()
+        done.wait(5.0)
+        seen.append(thread_nice())
+
+    t = threading.Thread(target=worker)
+    t.start()
+    try:
+        ready.wait(5.0)
+        errors.append(nice_threads([t], min(19, before + 3)))  # raising it needs no privilege
+    finally:
+        done.set()
+        t.join(5.0)
+    assert errors == [None]
+    assert seen == [min(19, before + 3)]
+    assert thread_nice() == before
+
+
+def test_nice_threads_refuses_a_value_out_of_range():
+    assert "not in -20..19" in (nice_threads([0], 25) or "")
+
+
+@pytest.fixture
+def pty_pair():
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    yield master, path
+    os.close(master)
+    os.close(slave)
+
+
+def test_transport_on_a_pty_writes_and_reads_the_bytes_whole(pty_pair):
+    master, path = pty_pair
+    with Transport(path) as transport:
+        assert transport._fd is not None  # a tty: read and written on its descriptor
+        transport.write(b"D,12,-12\r")
+        deadline = time.monotonic() + 2.0
+        got = b""
+        while not got.endswith(b"\r") and time.monotonic() < deadline:
+            if select.select([master], [], [], 0.1)[0]:
+                got += os.read(master, 64)
+        assert got == b"D,12,-12\r"
+        os.write(master, b"d\r\n")
+        assert transport.read_until(time.monotonic() + 2.0) == b"d\r\n"
+        assert transport.read_until(time.monotonic() + 0.01) == b""
