@@ -41,19 +41,39 @@ _OS_FAULTS = (OSError, serial.SerialException, termios.error)
 _TIMEOUT_SLACK = 0.001  # seconds a read may overrun its deadline
 
 
-def _lock_holding_write() -> ctypes._CFuncPtr | None:
-    """libc's ``write(fd, buf, n)`` called without releasing the interpreter lock (None where
-    there is no C library to call)."""
+def _lock_holding(name: str) -> ctypes._CFuncPtr | None:
+    """libc's ``read`` or ``write(fd, buf, n)``, called without releasing the interpreter lock
+    (None where there is no C library to call)."""
     try:
-        write = ctypes.PyDLL(None, use_errno=True).write
+        call = getattr(ctypes.PyDLL(None, use_errno=True), name)
     except (OSError, AttributeError):
         return None
-    write.argtypes = (ctypes.c_int, ctypes.c_char_p, ctypes.c_size_t)
-    write.restype = ctypes.c_ssize_t
-    return write
+    call.argtypes = (ctypes.c_int, ctypes.c_char_p, ctypes.c_size_t)
+    call.restype = ctypes.c_ssize_t
+    return call
 
 
-_WRITE = _lock_holding_write()
+_WRITE, _READ = _lock_holding("write"), _lock_holding("read")
+
+
+def _drain_fd(fd: int) -> None:
+    """Read and drop every byte waiting on a non-blocking descriptor, keeping the interpreter lock.
+
+    Raises ``OSError`` on a fault, as :func:`os.read`."""
+    if _READ is None:
+        try:
+            while os.read(fd, 4096):
+                pass
+        except BlockingIOError:
+            pass
+        return
+    buf = ctypes.create_string_buffer(4096)
+    while (got := _READ(fd, buf, 4096)) > 0:
+        pass
+    if got < 0:
+        code = ctypes.get_errno()
+        if code not in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EINTR):
+            raise OSError(code, os.strerror(code))
 
 
 def _write_fd(fd: int, data: bytes) -> int:
@@ -249,10 +269,18 @@ class Transport:
         return fd if isinstance(fd, int) and fd >= 0 else None
 
     def discard_input(self) -> None:
-        """Throw away every byte received and not yet read."""
+        """Throw away every byte received and not yet read.
+
+        On a descriptor read directly, the waiting bytes are read and dropped, keeping the
+        interpreter lock (one ``read`` that finds nothing, usually): ``tcflush`` hands the lock
+        over and waits to get it back, once per robot and command."""
         ser = self._require()
+        fd = self._fd
         try:
-            ser.reset_input_buffer()
+            if fd is None:
+                ser.reset_input_buffer()
+            else:
+                _drain_fd(fd)
         except _OS_FAULTS as exc:
             raise self._fault("flush failed", exc) from exc
 

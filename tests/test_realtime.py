@@ -66,3 +66,14 @@ def test_transport_on_a_pty_writes_and_reads_the_bytes_whole(pty_pair):
         os.write(master, b"d\r\n")
         assert transport.read_until(time.monotonic() + 2.0) == b"d\r\n"
         assert transport.read_until(time.monotonic() + 0.01) == b""
+
+
+def test_transport_on_a_pty_discards_what_is_waiting(pty_pair):
+    master, path = pty_pair
+    with Transport(path) as transport:
+        os.write(master, b"d\r\nlate junk\r\n")
+        time.sleep(0.05)  # the pty carries the bytes to the reader's side
+        transport.discard_input()
+        assert transport.read_until(time.monotonic() + 0.01) == b""
+        os.write(master, b"b,5.02,5.01\r\n")
+        assert transport.read_until(time.monotonic() + 2.0) == b"b,5.02,5.01\r\n"
