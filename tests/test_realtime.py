@@ -72,7 +72,7 @@ def test_transport_on_a_pty_discards_what_is_waiting(pty_pair):
     master, path = pty_pair
     with Transport(path) as transport:
         os.write(master, b"d\r\nlate junk\r\n")
-        time.sleep(0.05)  # the pty carries the bytes to the reader's side
+        assert select.select([transport._fd], [], [], 5.0)[0]  # the pty carried them to this side
         transport.discard_input()
         assert transport.read_until(time.monotonic() + 0.01) == b""
         os.write(master, b"b,5.02,5.01\r\n")
