@@ -59,6 +59,14 @@ def run_one(scenario: scen.Scenario) -> dict[str, Any]:
     return checked_report(scenario, scen.simulate_scenario(scenario))
 
 
+QUIET_WORKERS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "10s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+"""Dask settings of the local cluster's workers (see docs/sweeps.md, Speed)."""
+
 CONNECT_TIMEOUT_S = 10.0
 """How long to wait for an existing scheduler to answer, seconds."""
 
@@ -87,9 +95,11 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None) -> 
     # records the errors in its rows. A Ctrl-C on the terminal reaches the whole process group:
     # the worker processes start with SIGINT ignored (inherited), so that only this process
     # handles it and closes the cluster, without a traceback from each worker.
-    # The workers' sampling profiler (it walks the task thread's stack every 10 ms, for a
-    # dashboard nobody looks at here) made a paper-30 run about 10 % slower in a worker.
-    with _sigint_ignored(), dask.config.set({"distributed.worker.profile.enabled": False}):
+    # A worker's diagnostics share the interpreter with the run: the sampling profiler walks the
+    # task's stack every 10 ms, the event loop's tick watch wakes every 20 ms, the memory monitor
+    # every 100 ms and the system monitor every 500 ms. Together they made a paper-30 run about
+    # 20 % slower in a worker than in a plain loop; with these settings it runs as fast.
+    with _sigint_ignored(), dask.config.set(QUIET_WORKERS):
         # The scheduler's HTTP server listens on a free port, not 8787 (other clusters may hold it).
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                scheduler_kwargs={"dashboard": False}, silence_logs=logging.CRITICAL)
