@@ -430,6 +430,14 @@ def _flat(matrix: np.ndarray | None) -> tuple[float, ...]:
     return () if matrix is None else tuple(float(v) for v in matrix.ravel())
 
 
-def load_camera(path: str | os.PathLike[str], *, image_size: tuple[int, int] | None = None) -> CameraModel:
-    """Load the camera model of a calibration file; see :func:`load_camera_with_meta`."""
-    return load_camera_with_meta(path, image_size=image_size)[0]
+def load_camera(path: str | os.PathLike[str], *, image_size: tuple[int, int] | None = None,
+                posed: bool = False) -> CameraModel:
+    """Load the camera model of a calibration file; see :func:`load_camera_with_meta`.
+
+    With ``posed``, a file without the camera's pose in the world frame (extrinsics) is refused
+    with :class:`CalibrationError`: what a tracker or a renderer needs.
+    """
+    camera = load_camera_with_meta(path, image_size=image_size)[0]
+    if posed and not camera.has_extrinsics:
+        raise CalibrationError(f"{path} has no pose in the world frame (calibrate its extrinsics first)")
+    return camera

@@ -316,12 +316,9 @@ def _cameras(items: Any, base: Path, robot_kind: str, arena: tuple[float, float]
 
 def _calibration(path: Path, field: str) -> CameraModel:
     try:
-        model = load_camera(path)
+        return load_camera(path, posed=True)
     except CalibrationError as exc:
         raise ConfigError(f"field '{field}': {exc}") from None
-    if not model.has_extrinsics:
-        raise ConfigError(f"field '{field}': {path} has no pose in the world frame (calibrate its extrinsics first)")
-    return model
 
 
 def _dataset_camera(folder: Path, name: str | None, field: str) -> CameraModel:

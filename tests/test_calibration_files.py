@@ -363,3 +363,26 @@ def test_yaml_subset_errors_name_the_line() -> None:
 def test_docstring_examples_run() -> None:
     result = doctest.testmod(calibration.camera)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_a_camera_without_a_pose_is_refused_where_a_pose_is_needed(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    import dataclasses
+
+    from calibration.errors import CalibrationError
+    from calibration.files import load_camera, save_camera
+    from flocklab.cli import main
+    from vision.rig import synthetic_rig
+
+    cam = synthetic_rig()[0]
+    bare = dataclasses.replace(cam, rvec=np.zeros(3), tvec=np.zeros(3))
+    path = tmp_path / "intrinsics.txt"
+    save_camera(path, bare)
+    assert not load_camera(path).has_extrinsics  # loading alone is fine: intrinsics are a calibration
+    with pytest.raises(CalibrationError, match="has no pose in the world frame"):
+        load_camera(path, posed=True)
+    posed = tmp_path / "posed.txt"
+    save_camera(posed, cam)
+    assert load_camera(posed, posed=True).has_extrinsics
+    assert main(["render", "-o", str(tmp_path / "ds"), "--calib", str(path), "--frames", "1"]) != 0
+    assert f"--calib: {path} has no pose in the world frame" in capsys.readouterr().err

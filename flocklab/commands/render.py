@@ -101,11 +101,9 @@ def _cameras(args: argparse.Namespace) -> tuple[CameraModel, ...]:
     cams = []
     for i, path in enumerate(args.calib):
         try:
-            cam = load_camera(path)
+            cam = load_camera(path, posed=True)
         except CalibrationError as exc:
             raise CliError(f"--calib: {exc}") from None
-        if not cam.has_extrinsics:
-            raise CliError(f"--calib: {path} has no pose in the world frame (calibrate its extrinsics first)")
         if not cam.name:
             cam = dataclasses.replace(cam, name=f"cam{i}")
         cams.append(cam)

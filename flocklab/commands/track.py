@@ -122,11 +122,9 @@ def _cameras(paths: Sequence[Path]) -> list[CameraModel]:
     cams = []
     for i, path in enumerate(paths):
         try:
-            cam = load_camera(path)
+            cam = load_camera(path, posed=True)
         except CalibrationError as exc:
             raise CliError(f"--calib: {exc}") from None
-        if not cam.has_extrinsics:
-            raise CliError(f"--calib: {path} has no pose in the world frame (calibrate its extrinsics first)")
         if not cam.name:
             cam = CameraModel(cam.K, cam.dist, cam.image_size, cam.rvec, cam.tvec, name=f"cam{i}")
         cams.append(cam)
