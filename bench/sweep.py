@@ -4,13 +4,20 @@ Run: ``.venv/bin/python bench/sweep.py [--runs 200] [--steps 600] [--workers 1,2
 
 The sweep is paper-30 (30 unicycles) for ``--steps`` ticks of 100 ms (60 s by default) over
 ``--runs`` seeds. The baseline is a loop over the same runs in this process
-(:func:`flocklab.sweep_run.run_one`, rows built as the sweep builds them). Then, for each worker
-count, a local cluster is started and its workers import flocklab (the "start" column, paid once
-per sweep), and :func:`flocklab.sweep_run.run_sweep` runs every run into a fresh results folder,
-part files and final merge included. It prints the wall time of each, the worker time per run
-spent outside the simulation, the speed-up against one worker, the Dask overhead against the loop
-(the sweep's wall time against the loop's: for one worker, the cost of Dask per run), and whether
-the rows (all but the measured wall time) equal the loop's.
+(:func:`flocklab.sweep_run.run_one`, rows built as the sweep builds them, no file written). Then,
+for each worker count, a local cluster is started and its workers import flocklab (the "start"
+column, paid once per sweep, not in the wall time), and :func:`flocklab.sweep_run.run_sweep` runs
+every run into a fresh results folder (the "wall" column: from the call to its return, so the
+results folder's set-up, the submission, the runs in batches, the part files and the final merge;
+not the cluster's start or close).
+
+The first table gives the wall time of each, the worker time per run spent outside the
+simulation, the speed-up against one worker, the overhead against the loop (the sweep's wall time
+against the loop's) and whether the rows (all but the measured wall time) equal the loop's. The
+second splits each sweep's wall time into its phases, read from the progress calls: up to the first
+call (results folder, submission), the runs (up to the last part file), the merge, and the
+cluster's close after it; and the CPU time per run of the workers (their whole processes) and of
+this process (scheduler, nannies, client, part files) against the loop's.
 
 numpy runs single-threaded here and in the workers (distributed sets the thread variables of its
 worker processes too).
@@ -56,25 +63,35 @@ def main() -> int:
           f"load average {os.getloadavg()[0]:.1f}", flush=True)
     with tempfile.TemporaryDirectory(prefix="flocklab-bench-sweep-") as tmp:
         root = Path(tmp)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rows = [row(r.key, r.seed, r.params, run_one(r.scenario), None) for r in sweep.runs]
-        loop_s = time.perf_counter() - t0
+        loop_s, loop_cpu = time.perf_counter() - t0, time.process_time() - c0
         (root / "loop").mkdir()
         write_part(root / "loop", pa.Table.from_pylist(rows, schema=schema(sweep.kinds)))
         reference = read_results(root / "loop").drop_columns(list(MEASURED))
         results = [("loop in one process", None, loop_s, True, 1, sum(r["wall_time"] for r in rows))]
+        phases = []
         for n in counts:
+            name = f"dask, {n} worker{'s' if n > 1 else ''}"
             t0 = time.perf_counter()
             with dask_client(workers=n) as client:
                 client.run(__import__, "flocklab.sweep_run")
                 start_s = time.perf_counter() - t0
+                calls: list[float] = []
+                w0, c0 = sum(client.run(time.process_time).values()), time.process_time()
                 t0 = time.perf_counter()
-                run_sweep(sweep, root / f"w{n}", client)
-                wall_s = time.perf_counter() - t0
+                run_sweep(sweep, root / f"w{n}", client, progress=lambda _: calls.append(time.perf_counter()))
+                end = time.perf_counter()
+                wall_s = end - t0
+                workers_cpu = sum(client.run(time.process_time).values()) - w0
+                client_cpu = time.process_time() - c0
+            close_s = time.perf_counter() - end
             table = read_results(root / f"w{n}")
             equal = table.drop_columns(list(MEASURED)).equals(reference)
             in_sim = sum(table.column("wall_time").to_pylist())
-            results.append((f"dask, {n} worker{'s' if n > 1 else ''}", start_s, wall_s, equal, n, in_sim))
+            results.append((name, start_s, wall_s, equal, n, in_sim))
+            phases.append((name, calls[0] - t0, calls[-1] - calls[0], end - calls[-1], close_s,
+                           workers_cpu, client_cpu))
     one = next((r[2] for r in results if r[0] == "dask, 1 worker"), None)
     print(f"\n{'':22}{'start (s)':>10}{'wall (s)':>10}{'ms/run':>9}{'outside':>9}{'speed-up':>10}{'overhead':>10}"
           "  rows equal")
@@ -89,6 +106,17 @@ def main() -> int:
           "simulation (the rows' wall_time): scheduling, transfers, part files, idle workers at the end; "
           "speed-up: against 1 worker; overhead: the sweep's wall time against the loop's "
           "(targets: >= 1.8x on 2 cores, < 5 % on 1 worker)")
+    print(f"\n{'':22}{'submit (s)':>11}{'runs (s)':>10}{'merge (s)':>10}{'close (s)':>10}"
+          f"{'worker cpu':>12}{'client cpu':>12}")
+    print(f"{'loop in one process':22}{'-':>11}{loop_s:>10.1f}{'-':>10}{'-':>10}{1000 * loop_cpu / args.runs:>9.0f} ms"
+          f"{'-':>12}")
+    for name, submit_s, runs_s, merge_s, close_s, workers_cpu, client_cpu in phases:
+        print(f"{name:22}{submit_s:>11.2f}{runs_s:>10.1f}{merge_s:>10.2f}{close_s:>10.1f}"
+              f"{1000 * workers_cpu / args.runs:>9.0f} ms{1000 * client_cpu / args.runs:>9.1f} ms")
+    print("\nsubmit: folder set-up and submission, to the first progress call; runs: to the last part file; "
+          "merge: the parts into one (these three are the wall time); close: the cluster's shutdown (not in "
+          "it); worker cpu: CPU time per run of the worker processes (the loop's: this process); client cpu: "
+          "of this process during the sweep (scheduler, nannies, client, part files)")
     return 0 if all(equal for *_, equal in results) else 1
 
 

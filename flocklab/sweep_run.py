@@ -1,9 +1,11 @@
-"""Running a sweep on Dask: one task per (parameter set, seed), results written as they arrive.
+"""Running a sweep on Dask: a few (parameter set, seed) runs per task, results written as they arrive.
 
-Each task is :func:`run_one`, the code of ``flocklab sim --json`` (the figures of
-:func:`flocklab.commands.sim.checked_report`); a task that raises becomes a row with its error.
-The client writes every batch of finished tasks as a part file of the results folder
-(:mod:`flocklab.sweep_results`), so an interrupted sweep loses only the runs in flight, and a
+Each run is :func:`run_one`, the code of ``flocklab sim --json`` (the figures of
+:func:`flocklab.commands.sim.checked_report`); a run that raises becomes a row with its error.
+A task runs a batch of runs (:func:`run_batch`, sizes from :func:`batch_sizes`: up to
+:data:`LARGEST_BATCH`, fewer towards the end so that the workers finish together). The client
+writes the rows of every batch of finished tasks as a part file of the results folder
+(:mod:`flocklab.sweep_results`), so an interrupted sweep loses only the batches in flight, and a
 sweep started again on the same folder runs only what the folder lacks.
 
 Dask and distributed are imported here only, when a sweep runs: ``flocklab --help`` stays quick.
@@ -20,11 +22,12 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import logging
 import os
 import signal
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -57,6 +60,45 @@ def run_one(scenario: scen.Scenario) -> dict[str, Any]:
     from flocklab.commands.sim import checked_report
 
     return checked_report(scenario, scen.simulate_scenario(scenario))
+
+
+def run_batch(scenarios: Sequence[scen.Scenario]) -> list[tuple[dict[str, Any] | None, str | None]]:
+    """One task of a sweep: :func:`run_one` of each scenario in turn, as ``(figures, None)``, or
+    ``(None, "ExceptionType: message")`` for a run that raised (the next runs still run)."""
+    out: list[tuple[dict[str, Any] | None, str | None]] = []
+    for scenario in scenarios:
+        try:
+            out.append((run_one(scenario), None))
+        except Exception as exc:  # the run's error is its row's, the sweep goes on
+            out.append((None, f"{type(exc).__name__}: {exc}"))
+    return out
+
+
+LARGEST_BATCH = 8
+"""Most runs in one task."""
+
+BATCHES_PER_WORKER = 4
+"""A task holds at most the runs left over this many times the worker threads: batches shrink to
+one run towards the end, so that no worker is left with long work while the others idle."""
+
+
+def batch_sizes(runs: int, workers: int) -> list[int]:
+    """The number of runs in each task of a sweep of ``runs`` runs on ``workers`` worker threads,
+    in the order they run: ``ceil(left / (BATCHES_PER_WORKER * workers))`` of the runs left, at
+    most :data:`LARGEST_BATCH`, at least 1.
+
+    >>> batch_sizes(40, 1)
+    [8, 8, 6, 5, 4, 3, 2, 1, 1, 1, 1]
+    >>> batch_sizes(6, 2)
+    [1, 1, 1, 1, 1, 1]
+    """
+    sizes = []
+    left = runs
+    while left > 0:
+        size = max(1, min(LARGEST_BATCH, -(-left // (BATCHES_PER_WORKER * max(1, workers)))))
+        sizes.append(size)
+        left -= size
+    return sizes
 
 
 QUIET_WORKERS = {
@@ -202,12 +244,14 @@ def run_sweep(
     overwrite: bool = False,
     progress: Callable[[Outcome], None] | None = None,
 ) -> Outcome:
-    """Run what the results folder lacks of the sweep on ``client``'s cluster, writing each batch
-    of finished runs as a part file; at the end the parts are merged into one.
+    """Run what the results folder lacks of the sweep on ``client``'s cluster, in tasks of
+    :func:`batch_sizes` runs (from the runs to do and the cluster's worker threads when it
+    starts), writing the rows of each group of finished tasks as a part file; at the end the
+    parts are merged into one.
 
     ``overwrite`` first deletes the folder's results; ``progress`` is called with the counts after
-    each batch. On ``KeyboardInterrupt`` the tasks
-    still queued are cancelled and the interrupt propagates; what finished is in the folder.
+    each part. On ``KeyboardInterrupt`` the tasks still queued are cancelled and the interrupt
+    propagates; what finished is in the folder (the runs of unfinished tasks are not).
     """
     from distributed import as_completed
 
@@ -217,13 +261,19 @@ def run_sweep(
         row_schema = schema(sweep.kinds)
         if progress is not None:
             progress(outcome)
-        keys = [f"flocklab-sweep-{sweep.fingerprint}-{run.key}" for run in todo]
-        futures = client.map(run_one, [run.scenario for run in todo], key=keys) if todo else []
-        runs = dict(zip(keys, todo, strict=True))
+        batches = []
+        for size in batch_sizes(len(todo), sum(client.nthreads().values())):
+            batches.append(todo[:size])
+            todo = todo[size:]
+        # The batches run in this order (the largest first): the priority says so.
+        futures = [client.submit(run_batch, [run.scenario for run in batch], key=_task_key(sweep, batch),
+                                 priority=len(batches) - i)
+                   for i, batch in enumerate(batches)]
+        runs = {f.key: batch for f, batch in zip(futures, batches, strict=True)}
         number = next_part_number(folder)
         try:
-            for batch in as_completed(futures).batches():
-                rows = [_row(runs.pop(f.key), f) for f in batch]
+            for finished in as_completed(futures).batches():
+                rows = [r for f in finished for r in _rows(runs.pop(f.key), f)]
                 write_part(folder, pa.Table.from_pylist(rows, schema=row_schema), number=number)
                 number += 1
                 outcome.done += len(rows)
@@ -238,13 +288,24 @@ def run_sweep(
     return outcome
 
 
-def _row(run: Run, future: Any) -> dict[str, Any]:
+def _task_key(sweep: Sweep, batch: Sequence[Run]) -> str:
+    """The Dask key of a task: the same runs give the same key."""
+    digest = hashlib.sha256("\n".join(run.key for run in batch).encode()).hexdigest()[:20]
+    return f"flocklab-sweep-{sweep.fingerprint}-{digest}"
+
+
+def _rows(batch: Sequence[Run], future: Any) -> list[dict[str, Any]]:
+    """The rows of a finished task's runs; every run of a task that failed as a whole (its worker
+    died, the scheduler cancelled it) holds that error."""
     if future.status == "error":
         exc = future.exception()
-        return row(run.key, run.seed, run.params, None, f"{type(exc).__name__}: {exc}")
-    if future.status != "finished":
-        return row(run.key, run.seed, run.params, None, f"the task was {future.status} by the scheduler")
-    return row(run.key, run.seed, run.params, future.result(), None)
+        results = [(None, f"{type(exc).__name__}: {exc}")] * len(batch)
+    elif future.status != "finished":
+        results = [(None, f"the task was {future.status} by the scheduler")] * len(batch)
+    else:
+        results = future.result()
+    return [row(run.key, run.seed, run.params, figures, error)
+            for run, (figures, error) in zip(batch, results, strict=True)]
 
 
 def _merge(folder: Path) -> None:

@@ -25,7 +25,7 @@ from flocklab.cli import main
 from flocklab.commands.sim import checked_report
 from flocklab.sweep_file import Sweep, load
 from flocklab.sweep_results import FIGURES, MEASURED, parts, read_results
-from flocklab.sweep_run import dask_client, run_sweep
+from flocklab.sweep_run import batch_sizes, dask_client, run_batch, run_one, run_sweep
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -73,6 +73,26 @@ def test_a_failing_task_is_recorded_and_the_others_finish(tmp_path: Path, two_wo
     again = run_sweep(sweep, tmp_path / "out", two_workers, retry_failed=True)
     assert (again.before, again.done, again.failed) == (2, 2, 2)
     assert read_results(tmp_path / "out").num_rows == 4
+
+
+def test_a_run_that_raises_inside_a_batch_leaves_the_others_of_the_batch(tmp_path: Path) -> None:
+    _, sweep = _sweep(tmp_path, QUICK.replace("[set]", "seeds = 1\n[set]\nsteps = 20")
+                      + "[grid]\nstart.reach = [0.0801, 0.27]\n")
+    bad, good = (run.scenario for run in sweep.runs)
+    results = run_batch([bad, good, bad, good])
+    assert [error is None for _, error in results] == [False, True, False, True]
+    assert results[0] == (None, results[2][1]) and results[0][1].startswith("ConfigError: cannot place 7 robots")
+    assert {k: v for k, v in results[1][0].items() if k not in MEASURED} == {
+        k: v for k, v in run_one(good).items() if k not in MEASURED}
+
+
+def test_batches_shrink_to_single_runs_and_cover_every_run() -> None:
+    for runs in range(0, 300, 7):
+        for workers in (1, 2, 8):
+            sizes = batch_sizes(runs, workers)
+            assert sum(sizes) == runs and all(1 <= s <= 8 for s in sizes)
+            assert sizes == sorted(sizes, reverse=True)
+            assert not sizes or sizes[-1] == 1
 
 
 @pytest.mark.slow

@@ -25,10 +25,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(
         subparsers,
         "sweep",
-        description="Run every (parameter set, seed) of a sweep file as a task on Dask (a local "
-        "cluster by default, one worker per core), write one Parquet row per run as the runs "
-        "finish, and print the success rate and the spread of convergence time and E/d^2 per "
-        "parameter value. Started again on the same --out, a sweep runs only what is missing. "
+        description="Run every (parameter set, seed) of a sweep file on Dask (a local cluster by "
+        "default, one worker per core), write one Parquet row per run as the tasks finish, and print the success rate and the spread of convergence time and E/d^2 per "
+        "parameter value. A task runs a batch of runs (at most 8, a quarter of the runs left per "
+        "worker, single runs towards the end); the rows of a batch are written when it finishes, so "
+        "an interrupted sweep loses at most the batches in flight. Started again on the same --out, "
+        "a sweep runs only what is missing. "
         "See docs/sweeps.md; shipped sweeps live in flocklab/sweeps.",
     )
     parser.add_argument("sweep", metavar="FILE", help="sweep TOML file, or the name of a shipped sweep")
