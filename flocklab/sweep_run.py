@@ -87,6 +87,7 @@ def batch_sizes(runs: int, workers: int) -> list[int]:
     in the order they run: ``ceil(left / (BATCHES_PER_WORKER * workers))`` of the runs left, at
     most :data:`LARGEST_BATCH`, at least 1.
 
+    >>> from flocklab.sweep_run import batch_sizes
     >>> batch_sizes(40, 1)
     [8, 8, 6, 5, 4, 3, 2, 1, 1, 1, 1]
     >>> batch_sizes(6, 2)
