@@ -263,9 +263,10 @@ def run_sweep(
         if progress is not None:
             progress(outcome)
         batches = []
+        first = 0
         for size in batch_sizes(len(todo), sum(client.nthreads().values())):
-            batches.append(todo[:size])
-            todo = todo[size:]
+            batches.append(todo[first:first + size])
+            first += size
         # The batches run in this order (the largest first): the priority says so.
         futures = [client.submit(run_batch, [run.scenario for run in batch], key=_task_key(sweep, batch),
                                  priority=len(batches) - i)
