@@ -268,14 +268,19 @@ def run_sweep(
             batches.append(todo[first:first + size])
             first += size
         # The batches run in this order (the largest first): the priority says so.
-        futures = [client.submit(run_batch, [run.scenario for run in batch], key=_task_key(sweep, batch),
-                                 priority=len(batches) - i)
-                   for i, batch in enumerate(batches)]
-        runs = {f.key: batch for f, batch in zip(futures, batches, strict=True)}
+        # A task written to the folder is forgotten (popped from in_flight): the worker then frees
+        # its result, and holds only the results not yet fetched, whatever the sweep's size.
+        in_flight = {}
+        for i, batch in enumerate(batches):
+            future = client.submit(run_batch, [run.scenario for run in batch], key=_task_key(sweep, batch),
+                                   priority=len(batches) - i)
+            in_flight[future.key] = (future, batch)
+        done = as_completed([future for future, _ in in_flight.values()])
         number = next_part_number(folder)
         try:
-            for finished in as_completed(futures).batches():
-                rows = [r for f in finished for r in _rows(runs.pop(f.key), f)]
+            for finished in done.batches():
+                rows = [r for f in finished for r in _rows(in_flight.pop(f.key)[1], f)]
+                del finished
                 write_part(folder, pa.Table.from_pylist(rows, schema=row_schema), number=number)
                 number += 1
                 outcome.done += len(rows)
@@ -283,7 +288,7 @@ def run_sweep(
                 if progress is not None:
                     progress(outcome)
         except BaseException:
-            client.cancel(futures)
+            client.cancel([future for future, _ in in_flight.values()])
             raise
         if len(parts(folder)) > 1:
             _merge(folder)
