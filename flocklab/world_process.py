@@ -7,14 +7,17 @@ the robots over the real ptys; frames arrive from the "cameras" through shared m
 
 - **trigger**: at each vision tick the lab sends ``("capture", k, t)`` down a pipe (a triggered
   camera pair). The world applies the fault schedule at ``t``, renders both cameras, writes each
-  image into slot ``k % 2`` of the camera's double buffer in one
-  :class:`multiprocessing.shared_memory.SharedMemory`, and sends one notification on a second
+  image into slot ``k % 2`` of the camera's double buffer in one shared mapping (a file in
+  ``/dev/shm`` mapped by both processes; its name is removed once the world has mapped it, so
+  nothing is left behind however either process ends), and sends one notification on a second
   pipe: ``(k, [(slot or -1, capture time) per camera], delivery time, true poses, render s)``.
-  Slot ``k % 2`` is written again only at trigger ``k + 2``, after the lab has finished tick
-  ``k``; the lab copies the image out all the same (0.2 ms a frame).
 - **frames** (:class:`SharedFrameSource`): ``read()`` waits (at most ``frame_timeout`` after the
   trigger) for tick ``k``'s notification. A frame's ``timestamp`` is its capture time (the scene's
-  time) and ``delivered`` the time its image was in shared memory, both on the run clock.
+  time) and ``delivered`` the time its image was in shared memory, both on the run clock. Its
+  image is a read-only view of its slot, not a copy: slot ``k % 2`` is written again only at
+  trigger ``k + 2``, which the loop sends after it has finished tick ``k`` and started tick
+  ``k + 1`` (a frame wanted for longer must be copied). A notification that comes too late is
+  dropped; its tick's frames count as not delivered.
 
 Faults of the world process: it ignores SIGINT (a Ctrl-C in the terminal reaches the whole process
 group; the lab stops the robots first, and then ends the world), and ends by itself when the lab's
@@ -30,15 +33,16 @@ lab's :class:`flocklab.clock.MonotonicClock` start is handed to the world).
 from __future__ import annotations
 
 import math
+import mmap
 import multiprocessing as mp
 import os
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator, Sequence
 from multiprocessing.connection import Connection
-from multiprocessing.shared_memory import SharedMemory
 from typing import Any
 
 import numpy as np
@@ -70,24 +74,40 @@ def _layout(cameras: Sequence[Any]) -> list[tuple[int, tuple[int, int, int]]]:
     return out
 
 
-def _slot(buf: Any, layout: list[tuple[int, tuple[int, int, int]]], camera: int, slot: int) -> np.ndarray:
+def _slot(pixels: np.ndarray, layout: list[tuple[int, tuple[int, int, int]]], camera: int, slot: int) -> np.ndarray:
+    """Slot ``slot`` of ``camera``'s double buffer, a view of the whole buffer's ``pixels``."""
     offset, shape = layout[camera]
     size = shape[0] * shape[1] * 3
-    return np.ndarray(shape, dtype=np.uint8, buffer=buf, offset=offset + slot * size)
+    start = offset + slot * size
+    return pixels[start:start + size].reshape(shape)
+
+
+def _buffer_size(layout: list[tuple[int, tuple[int, int, int]]]) -> int:
+    last_offset, last_shape = layout[-1]
+    return last_offset + 2 * last_shape[0] * last_shape[1] * 3
+
+
+def _map_file(path: str, size: int) -> mmap.mmap:
+    """``size`` bytes of the file at ``path``, mapped shared (the file's descriptor is closed again)."""
+    fd = os.open(path, os.O_RDWR)
+    try:
+        return mmap.mmap(fd, size)
+    finally:
+        os.close(fd)
 
 
 def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradations: Degradations | None,
-                layout: DemoLayout, start: float, shm_name: str, ctrl: Connection, frames_out: Connection) -> None:
+                layout: DemoLayout, start: float, buffer_path: str, ctrl: Connection, frames_out: Connection) -> None:
     """The world process: serve the emulated robots, render on each trigger, until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.setswitchinterval(WORLD_SWITCH_INTERVAL_S)
     parent = os.getppid()
-    shm = SharedMemory(name=shm_name)
+    slots = _layout(layout.cameras)
+    pixels = np.frombuffer(_map_file(buffer_path, _buffer_size(slots)), dtype=np.uint8)
     world = None
     try:
         world = DemoWorld(scenario, clock=lambda: time.monotonic() - start, simulated=False, faults=faults,
                           degradations=degradations, layout=layout)
-        slots = _layout(world.cameras)
         paths = world.start()
         _, xy, theta = world.truth()
         ctrl.send(("ready", paths, xy, theta))
@@ -108,7 +128,7 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
                     if frame is None or world.camera_down[j]:
                         entries.append((-1, math.nan))
                         continue
-                    _slot(shm.buf, slots, j, k % 2)[...] = frame.image
+                    _slot(pixels, slots, j, k % 2)[...] = frame.image
                     entries.append((k % 2, frame.timestamp))
                 frames_out.send((k, entries, time.monotonic() - start, xy, theta, time.perf_counter() - t_render))
             elif msg[0] == "priority":
@@ -132,7 +152,6 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
     finally:
         if world is not None:
             world.stop()
-        shm.close()
 
 
 class WorldProcess:
@@ -181,9 +200,19 @@ class WorldProcess:
         lay = layout if layout is not None else demo_layout(scenario.agents)
         self.table, self.markers, self.cameras = lay.table, lay.markers, lay.cameras
         self._layout = _layout(self.cameras)
-        last_offset, last_shape = self._layout[-1]
-        size = last_offset + 2 * last_shape[0] * last_shape[1] * 3
-        self._shm = SharedMemory(create=True, size=size)
+        size = _buffer_size(self._layout)
+        fd, self._buffer_path = tempfile.mkstemp(prefix="flocklab-frames-",
+                                                 dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
+        try:
+            os.ftruncate(fd, size)
+            # Frames are read-only views of it; the mapping goes when the last of them does.
+            self._pixels = np.frombuffer(_map_file(self._buffer_path, size), dtype=np.uint8)
+        except BaseException:
+            os.unlink(self._buffer_path)
+            raise
+        finally:
+            os.close(fd)
+        self._pixels.flags.writeable = False
         self._lock = threading.Lock()
         self._k = -1  # the latest trigger
         self._trigger_at = math.nan
@@ -201,12 +230,14 @@ class WorldProcess:
         self._frames, child_frames = ctx.Pipe(duplex=False)
         self.process = ctx.Process(
             target=_world_main, name="flocklab-world", daemon=True,
-            args=(scenario, tuple(faults), degradations, lay, self.start, self._shm.name, child_ctrl, child_frames))
+            args=(scenario, tuple(faults), degradations, lay, self.start, self._buffer_path, child_ctrl,
+                  child_frames))
         try:
             self.process.start()
             child_ctrl.close()
             child_frames.close()
             reply = self._wait_ctrl(start_timeout, "start")
+            os.unlink(self._buffer_path)  # both processes hold the mapping: the name is not needed
             if reply[0] != "ready":
                 raise WorldProcessError(f"world process did not start: {reply[1]}")
             self.paths: list[str] = list(reply[1])
@@ -272,8 +303,9 @@ class WorldProcess:
             raise WorldProcessError(self.dead)
 
     def image(self, camera: int, slot: int) -> np.ndarray:
-        """A copy of the image in ``slot`` of ``camera``'s double buffer."""
-        return _slot(self._shm.buf, self._layout, camera, slot).copy()
+        """The image in ``slot`` of ``camera``'s double buffer: a read-only view (valid until the
+        world writes that slot again, two triggers on)."""
+        return _slot(self._pixels, self._layout, camera, slot)
 
     def robots_realtime(self, priority: int, render_nice: int | None = None) -> str | None:
         """Put the emulated robots' serving threads on ``SCHED_FIFO`` at ``priority`` (they stand in
@@ -295,7 +327,8 @@ class WorldProcess:
         return reply[1]
 
     def close(self, timeout: float = 10.0) -> None:
-        """End the world process (asked, then terminated, then killed) and free the shared memory."""
+        """End the world process (asked, then terminated, then killed) and remove the frame buffer's
+        name if it is still there (the mapping itself goes with the last frame that views it)."""
         try:
             if self.process.is_alive():
                 try:
@@ -312,9 +345,8 @@ class WorldProcess:
         finally:
             self._ctrl.close()
             self._frames.close()
-            self._shm.close()
             try:
-                self._shm.unlink()
+                os.unlink(self._buffer_path)
             except FileNotFoundError:
                 pass
 
