@@ -4,8 +4,9 @@ Per vision tick, ms: rendering (in the world process, or in the lab's thread wit
 the lab's wait for the frames after its trigger, vision (tracker), control (re-run from the
 recording), the driver's send call and recording. Frame-to-command latency from the frames'
 delivery to the lab (median, p99), and from their capture (rendering included). The lab process's
-CPU share of one core at real time (its whole process time: tracker, control, driver threads,
-ticker, recording; the world is another process), and how it splits between the loop's own
+CPU share of one core at real time (its whole process time but this bench's sampler thread:
+tracker, control, driver threads, ticker, recording; the world is another process, its time is not
+counted), and how it splits between the loop's own
 thread (vision tick: tracker, control, recording), the command ticker and the driver's robot
 threads (from each thread's run time in ``/proc/self/task/*/schedstat``). Robot-side command jitter (interval between D
 commands arriving at the emulators minus 80 ms, measured in the world process) beside the lab-side
@@ -79,7 +80,8 @@ class ThreadCPU:
     """Run time (s) of this process's threads by role, sampled from ``/proc/self/task/*/schedstat``
     every ``every`` seconds until :meth:`stop` (a thread's last sample stands for it once it ends)."""
 
-    ROLES = (("flocklab-command-ticker", "ticker"), ("khepera ", "driver"), ("MainThread", "loop"))
+    ROLES = (("flocklab-command-ticker", "ticker"), ("khepera ", "driver"), ("MainThread", "loop"),
+             ("bench-cpu-sampler", "bench"))
 
     def __init__(self, every: float = 0.2) -> None:
         self._first = self._sample()
@@ -108,7 +110,8 @@ class ThreadCPU:
                 return
 
     def stop(self) -> dict[str, float]:
-        """Seconds of run time per role (``loop``, ``ticker``, ``driver``, ``other``) since the start."""
+        """Seconds of run time per role (``loop``, ``ticker``, ``driver``, ``bench``: this sampler,
+        ``other``) since the start."""
         self._stop.set()
         self._thread.join()
         self._last.update(self._sample())
@@ -161,7 +164,7 @@ def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str,
         "wait_ms": 1e3 * wait - (1e3 * float(np.mean(render)) if mode == "inline" else 0.0),
         "vision_ms": 1e3 * vision.total / ticks, "control_ms": 1e3 * control / ticks,
         "driver_ms": 1e3 * driver.total / max(driver.calls, 1), "recording_ms": 1e3 * recording.total / ticks,
-        "sim_s": s.sim_time, "wall_s": wall, "cpu_share": cpu / s.sim_time,
+        "sim_s": s.sim_time, "wall_s": wall, "cpu_share": (cpu - roles["bench"]) / s.sim_time,
         **{f"cpu_{role}": roles[role] / s.sim_time for role in ("loop", "ticker", "driver", "other")},
         "lat_med_ms": 1e3 * (s.latency_median or 0), "lat_p99_ms": 1e3 * (s.latency_p99 or 0),
         "cap_med_ms": 1e3 * (s.capture_latency_median or 0), "cap_p99_ms": 1e3 * (s.capture_latency_p99 or 0),
@@ -216,9 +219,9 @@ def main() -> None:
               f"{m['send_jitter_p99_ms'] if rt else nan:8.2f}    | {m['misses']:6d}  {m['E']:.4f}")
     print("render: per vision tick, both cameras (world process: its whole answer to the trigger). wait: the lab's")
     print("  wait for the frames after its trigger (real time). lat: frames delivered -> commands ready; cap: captured")
-    print("  -> commands ready (rendering included). lab CPU: the lab process's CPU time per second of run (one core);")
-    print("  of it, %: loop (its own thread: vision tick, control, recording), tick (command ticker), drv (driver's")
-    print("  robot threads), oth (the rest: this bench's sampler, the interpreter's other threads).")
+    print("  -> commands ready (rendering included). lab CPU: the lab process's CPU time per second of run (one core),")
+    print("  every thread but this bench's sampler; of it, %: loop (its own thread: vision tick, control, recording),")
+    print("  tick (command ticker), drv (driver's robot threads), oth (the rest: threads of libraries, e.g. OpenCV's).")
     print("  jitter robot: |interval - 80 ms| between D commands at the emulators; send: between the ticker's sends.")
     print("fast sim: simulated robots (robots.simulated.SimulatedFleet, no pty) on the simulated clock.")
 

@@ -27,8 +27,10 @@ work of the vision tick hands over to the waking ticker within a millisecond. Wi
 its deadline ahead of every ordinary process of a busy machine. The loop's own thread (the vision
 tick, which computes for milliseconds) gets a lower nice value instead (``vision_nice``): on
 ``SCHED_FIFO`` it would keep the kernel's workers, which carry the commands' bytes to the serial
-lines, off its processor (:mod:`robots.realtime`). On the simulated clock both schedules run in
-turn in one thread, deterministically.
+lines, off its processor (:mod:`robots.realtime`). OpenCV runs in the loop's thread during the run
+(``opencv_threads``). The work that can wait for the commands (metrics, the run log, the status)
+comes after they are published. On the simulated clock both schedules run in turn in one thread,
+deterministically.
 
 Supervision: a camera that fails (returns None or raises) is reported and the run goes on; its
 robots' poses go stale and they stop. A robot whose link is lost is reported (an event) and the
@@ -49,6 +51,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import cv2
 import numpy as np
 
 from control import metrics as flock_metrics
@@ -151,6 +154,11 @@ class LoopSettings:
     switch_interval:
         The interpreter's switch interval during a real-time run, s: the longest a waking ticker
         waits for the interpreter lock while another thread computes.
+    opencv_threads:
+        OpenCV's threads during a real-time run (``cv2.setNumThreads``; restored at the end). The
+        tracker's OpenCV calls work on windows of a frame, too small to share out: with 1 they run
+        in the loop's thread, where a pool of workers only adds their wake-ups to the lab's
+        processor time. ``None``: unchanged.
     """
 
     robot_ids: tuple[int, ...]
@@ -174,6 +182,7 @@ class LoopSettings:
     ticker_priority: int | None = None
     vision_nice: int | None = None
     switch_interval: float = 0.001
+    opencv_threads: int | None = 1
 
     def __post_init__(self) -> None:
         for key in ("vision_period", "command_period", "stale_after", "miss_tolerance", "deliver_timeout",
@@ -187,6 +196,8 @@ class LoopSettings:
             raise ValueError("loop settings: robot_ids is empty")
         if self.frames_every is not None and self.frames_every < 1:
             raise ValueError(f"loop settings: frames_every = {self.frames_every!r} must be >= 1")
+        if self.opencv_threads is not None and self.opencv_threads < 1:
+            raise ValueError(f"loop settings: opencv_threads = {self.opencv_threads!r} must be >= 1 or None")
 
     @property
     def d(self) -> float:
@@ -463,6 +474,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                                                          dry_run=settings.dry_run, stop=ticker_stop,
                                                          priority=settings.ticker_priority)
     switch_interval = sys.getswitchinterval()
+    opencv_threads = cv2.getNumThreads()
     conv = flock_metrics.ConvergenceTracker(settings.convergence_threshold)
     connected = flock_metrics.ConvergenceTracker(1.5)
     closest, collisions = math.inf, 0
@@ -482,6 +494,8 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
         with stop_on_signals(stop) as received:
             if ticker is not None:
                 sys.setswitchinterval(settings.switch_interval)
+                if settings.opencv_threads is not None:
+                    cv2.setNumThreads(settings.opencv_threads)
                 ticker.start()
                 ticker.started_up.wait()
                 if ticker.priority_error:
@@ -603,6 +617,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
         if ticker is not None and ticker.is_alive():
             ticker.join()  # the ticker's last command goes out before the stop
         sys.setswitchinterval(switch_interval)
+        cv2.setNumThreads(opencv_threads)
         if nice is not None:
             nice_threads([0], nice)
         try:
