@@ -171,6 +171,21 @@ class Blobs:
             self.colour_names,
         )
 
+    def merged(self, other: Blobs) -> Blobs:
+        """These blobs and those of ``other`` (of the same frame) not within 1 px of one of them."""
+        if len(other) == 0:
+            return self
+        if len(self):
+            d2 = np.square(other.uv[:, None, :] - self.uv[None, :, :]).sum(axis=2)
+            other = other.take(d2.min(axis=1) >= 1.0)
+        return Blobs(
+            *(np.concatenate([a, b]) for a, b in zip(self._arrays(), other._arrays(), strict=True)),
+            colour_names=self.colour_names or other.colour_names,
+        )
+
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        return (self.uv, self.area, self.colour, self.hue_deg, self.sat, self.val, self.roundness, self.fill)
+
 
 _KERNEL_3X3 = np.ones((3, 3), np.uint8)
 #: The mask's default saturation threshold over the lowest of the colour classes.
@@ -377,7 +392,12 @@ _FIND_MIN_BOX = 0.25
 
 
 def find_candidates(
-    image: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
+    image: np.ndarray,
+    table: ColourTable,
+    config: DetectConfig,
+    gains: np.ndarray | None = None,
+    *,
+    regions: np.ndarray | None = None,
 ) -> np.ndarray:
     """Positions of the "any marker colour" blobs of a frame (the find pass).
 
@@ -389,12 +409,19 @@ def find_candidates(
         The colour classes (their lowest saturation and value make the "any colour" mask).
     config:
         Detection settings.
+    regions:
+        ``(R, 4)`` boxes ``(x0, y0, x1, y1)`` (pixels, end exclusive) to search instead of the
+        whole frame: they are merged where they overlap and gathered into one mosaic, which is
+        searched as a frame. A blob cut by a region's edge gives a candidate inside its visible
+        part (the refine pass measures the whole blob); regions must hold what is sought whole.
 
     Returns
     -------
     ``(K, 2)`` centres of the blobs' bounding boxes (full-resolution pixels), for the blobs whose
     box is neither too small nor too large for a marker disc and does not touch the image border.
     """
+    if regions is not None:
+        return _find_in_regions(image, table, config, gains, np.asarray(regions, np.int64).reshape(-1, 4))
     s = config.downscale
     h, w = image.shape[:2]
     small = image if s == 1 else cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
@@ -428,6 +455,30 @@ def find_candidates(
     centre = (lo[keep] + hi[keep]) / 2.0
     # Centre of a downscaled pixel i covers full-resolution pixels s*i .. s*i + s - 1.
     return centre * s + (s - 1) / 2.0
+
+
+def _find_in_regions(
+    image: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None, regions: np.ndarray
+) -> np.ndarray:
+    """:func:`find_candidates` in the ``regions`` of ``image`` only (see its ``regions``)."""
+    h, w = image.shape[:2]
+    lo = np.maximum(regions[:, :2], 0)
+    hi = np.minimum(regions[:, 2:], [w, h])
+    ok = np.all(hi > lo, axis=1)
+    if not ok.any():
+        return np.empty((0, 2))
+    # Inclusive corners one pixel in from the ends: _disjoint_regions adds that pixel back.
+    boxes = _disjoint_regions(lo[ok] + 1, hi[ok] - 2, (h, w))
+    mosaic, at = _gather(image, boxes, int(np.sqrt(np.prod(boxes[:, 2:] - boxes[:, :2], axis=1).sum())) + 1)
+    cand = find_candidates(mosaic, table, config, gains)
+    if cand.shape[0] == 0:
+        return cand
+    size = boxes[:, 2:] - boxes[:, :2]
+    px = np.floor(cand)[:, None, :]
+    within = np.all((px >= at[None, :, :]) & (px < at[None, :, :] + size[None, :, :]), axis=2)
+    found = within.any(axis=1)  # (a candidate always lies in a region: zero pixels between them)
+    shift = (boxes[:, :2] - at)[np.argmax(within, axis=1)]
+    return (cand + shift)[found]
 
 
 #: Fewest pixels in the bounding box of a blob of the coarse search.

@@ -33,7 +33,7 @@ import numpy as np
 
 from calibration.camera import CameraModel
 from calibration.white_balance import frame_gains, neutral_gains
-from vision.detect import Blobs, ColourTable, DetectConfig, detect, search_candidates
+from vision.detect import Blobs, ColourTable, DetectConfig, detect, find_candidates, refine, search_candidates
 from vision.errors import VisionError
 from vision.frames import Frame
 from vision.geometry import PlaneMap, poses_from_plane
@@ -65,7 +65,13 @@ class TrackerConfig:
         Expected 1-sigma centroid error of a disc (pixels): sets the fusion weights and the
         reported errors (with each camera's pixel footprint).
     full_frame_every:
-        Run the whole-frame detection at least every this many ticks (1 = always).
+        Run the whole-frame detection every this many ticks (1 = at every tick, the reference
+        the windowed path is checked against); None (the default) runs it only when needed: while
+        nothing is tracked, and on a camera where a robot it saw at the previous tick is found
+        neither where it was predicted nor anywhere within its motion gate.
+    clutter_every:
+        A blob of the coarse search that the camera's last look at full resolution found in no
+        marker (a cup, a loose disc: "clutter") is looked at again after this many ticks.
     window_margin_px:
         Extra room (pixels) around a predicted disc in the windowed detection.
     search_downscale:
@@ -81,7 +87,8 @@ class TrackerConfig:
     period_s: float = 0.1
     max_skew_s: float = 0.05
     centroid_error_px: float = 0.05
-    full_frame_every: int = 10
+    full_frame_every: int | None = None
+    clutter_every: int = 10
     window_margin_px: float = 12.0
     search_downscale: int = 4
     white_balance_every: int = 10
@@ -102,9 +109,15 @@ class TrackerConfig:
             raise VisionError(
                 f"tracker config: white_balance_every must be an integer >= 1, got {self.white_balance_every!r}"
             )
-        if not isinstance(self.full_frame_every, int) or self.full_frame_every < 1:
+        if self.full_frame_every is not None and (
+            not isinstance(self.full_frame_every, int) or self.full_frame_every < 1
+        ):
             raise VisionError(
-                f"tracker config: full_frame_every must be an integer >= 1, got {self.full_frame_every!r}"
+                f"tracker config: full_frame_every must be an integer >= 1 or None, got {self.full_frame_every!r}"
+            )
+        if not isinstance(self.clutter_every, int) or self.clutter_every < 1:
+            raise VisionError(
+                f"tracker config: clutter_every must be an integer >= 1, got {self.clutter_every!r}"
             )
 
 
@@ -112,7 +125,9 @@ class TrackerConfig:
 class CameraTick:
     """What one camera contributed to a tick (for viewers and recorders).
 
-    ``blobs`` and ``markers`` are None when the camera delivered no usable frame.
+    ``blobs`` and ``markers`` are None when the camera delivered no usable frame; ``full_frame``
+    says whether the whole frame was searched, ``regions`` how many regions of it were searched at
+    full resolution besides the windows around the predicted discs (0 on a plain windowed tick).
     """
 
     camera: str
@@ -120,6 +135,7 @@ class CameraTick:
     blobs: Blobs | None
     markers: Markers | None
     full_frame: bool
+    regions: int = 0
 
 
 def _body_px(cameras: Sequence[CameraModel], markers: MarkerConfig) -> float:
@@ -147,8 +163,13 @@ def _far_from(points: np.ndarray, known: np.ndarray, radius: float) -> np.ndarra
 
 
 def _all_in(ids: np.ndarray, among: np.ndarray) -> bool:
-    """Whether every id of ``ids`` is among ``among`` (``np.isin(...).all()`` for a few dozen ids)."""
-    return bool((ids[:, None] == among[None, :]).any(axis=1).all()) if ids.size else True
+    """Whether every id of ``ids`` is among ``among``."""
+    return bool(_each_in(ids, among).all())
+
+
+def _each_in(ids: np.ndarray, among: np.ndarray) -> np.ndarray:
+    """``(N,)`` bool: which of ``ids`` are among ``among`` (``np.isin`` for a few dozen ids)."""
+    return (ids[:, None] == among[None, :]).any(axis=1)
 
 
 def _patch(disc_px: float, margin_px: float) -> int:
@@ -198,9 +219,12 @@ class Tracker:
         self.find_config = replace(cfg.detect, patch_px=_patch(body_px, 4.0), downscale=1)
         # A search blob within this distance (pixels) of a known disc or clutter is explained: a
         # blob of a marker's two discs merged lies between their centres.
-        self._explained_px = max(
-            0.75 * markers.heading_offset_m / markers.body_diameter_m * body_px, 2.0 * cfg.search_downscale
-        )
+        self._px_per_m = body_px / markers.body_diameter_m  # the finest scale of the cameras
+        offset_px = markers.heading_offset_m * self._px_per_m
+        self._explained_px = max(0.75 * offset_px, 2.0 * cfg.search_downscale)
+        # Half-side (pixels) of a region that holds the whole marker of a disc within it, with
+        # room for the coarse search's imprecise centres.
+        self._marker_half_px = offset_px + body_px / 2 + 2.0 * cfg.search_downscale
         self.window_config = replace(cfg.detect, patch_px=_patch(body_px, cfg.window_margin_px))
         # The top is sampled half-way between the body disc's edge and the robot's rim, in units
         # of the distance between the disc centres.
@@ -216,6 +240,7 @@ class Tracker:
         self._stale = [0] * n
         self._last_ts: list[float | None] = [None] * n
         self._clutter: list[np.ndarray] = [np.empty((0, 2))] * n
+        self._clutter_tick: list[np.ndarray] = [np.empty(0, np.int64)] * n
         self._gains: list[np.ndarray | None] = [None] * n
         self._tick = 0
         self.last: tuple[CameraTick, ...] = ()
@@ -243,7 +268,8 @@ class Tracker:
             t = self.tracks.t_last + self.config.period_s
         else:
             t = 0.0
-        use_full = self._tick % self.config.full_frame_every == 0 or self._needs_full()
+        every = self.config.full_frame_every
+        use_full = (every is not None and self._tick % every == 0) or self._needs_full()
         per_camera: list[Measurements] = []
         details: list[CameraTick] = []
         healths: list[CameraHealth] = []
@@ -269,9 +295,9 @@ class Tracker:
                 )
             self._ok[c] += 1
             self._last_ts[c] = frame.timestamp
-            blobs, found, full = self._camera_tick(c, frame, use_full)
+            blobs, found, full, regions = self._camera_tick(c, frame, use_full)
             per_camera.append(self._measure(frame, found))
-            details.append(CameraTick(name, frame.timestamp, blobs, found, full))
+            details.append(CameraTick(name, frame.timestamp, blobs, found, full, regions))
             healths.append(
                 CameraHealth(
                     name,
@@ -310,24 +336,22 @@ class Tracker:
         )
 
     def _needs_full(self) -> bool:
-        """Whole-frame detection is needed: nothing tracked, or a track without a velocity yet."""
-        tr = self.tracks
-        return not tr.alive.any() or bool(np.any(tr.alive & ~tr.v_known))
+        """Whole-frame detection is needed: nothing is tracked."""
+        return not self.tracks.alive.any()
 
-    def _camera_tick(self, c: int, frame: Frame, full: bool) -> tuple[Blobs, Markers, bool]:
+    def _camera_tick(self, c: int, frame: Frame, full: bool) -> tuple[Blobs, Markers, bool, int]:
         """Detect, identify and map one camera's frame.
 
-        Windowed detection (patches around the predicted discs) falls back to the whole frame
-        when a robot this camera saw at the previous tick is not found where it was predicted.
-        Returns the blobs, the markers and whether the whole frame was searched.
+        Returns the blobs, the markers, whether the whole frame was searched and how many
+        regions were (see :meth:`_detect`).
         """
         gains = self._gains[c]
         if gains is None:
             gains = self._gains[c] = frame_gains(frame.image)
-        blobs, found, full = self._detect(c, frame, full, gains)
+        blobs, found, full, regions = self._detect(c, frame, full, gains)
         if self._tick % self.config.white_balance_every == 0:
             self._gains[c] = self._top_gains(frame.image, found)
-        return blobs, found, full
+        return blobs, found, full, regions
 
     def _top_gains(self, image: np.ndarray, found: Markers) -> np.ndarray:
         """White-balance gains that make the tops of the robots ``found`` grey.
@@ -357,21 +381,54 @@ class Tracker:
                 return neutral_gains(samples.reshape(-1, 1, 3), fraction=0.5)
         return frame_gains(image)
 
-    def _detect(self, c: int, frame: Frame, full: bool, gains: np.ndarray) -> tuple[Blobs, Markers, bool]:
-        """:meth:`_camera_tick`'s detection and identification with the white balance ``gains``."""
+    def _detect(self, c: int, frame: Frame, full: bool, gains: np.ndarray) -> tuple[Blobs, Markers, bool, int]:
+        """:meth:`_camera_tick`'s detection and identification with the white balance ``gains``.
+
+        Unless ``full``: windows around the predicted discs; then, at full resolution, regions
+        around the blobs of the coarse search that no measured blob nor clutter explains, and
+        around the robots the camera saw at the previous tick that the windows missed (as far as
+        their motion gate reaches); the whole frame only when such a robot is still not found.
+        """
         plane = self.planes[c]
-        search = search_candidates(frame.image, self.table, self.find_config, self.config.search_downscale, gains)
+        image = frame.image
+        search = search_candidates(image, self.table, self.find_config, self.config.search_downscale, gains)
         if not full:
-            targets, expected = self._predicted_pixels(c, frame.timestamp)
-            blobs = detect(frame.image, self.table, self.window_config, targets=targets, gains=gains)
+            fresh = self._tick - self._clutter_tick[c] < self.config.clutter_every
+            self._clutter[c], self._clutter_tick[c] = self._clutter[c][fresh], self._clutter_tick[c][fresh]
+            targets, expected, expected_uv, gate_px = self._predicted_pixels(c, frame.timestamp)
+            blobs = detect(image, self.table, self.window_config, targets=targets, gains=gains)
             found = self.identifier.identify(blobs, plane)
-            known = np.concatenate([targets, blobs.uv, self._clutter[c]])
-            if _all_in(expected, found.ids) and not _far_from(search, known, self._explained_px).any():
-                return blobs, found, False
-        blobs = detect(frame.image, self.table, self.find_config, gains=gains)
+            unexplained = search[_far_from(search, np.concatenate([blobs.uv, self._clutter[c]]), self._explained_px)]
+            missing = ~_each_in(expected, found.ids)
+            if unexplained.shape[0] == 0 and not missing.any():
+                return blobs, found, False, 0
+            half = np.concatenate([np.full(unexplained.shape[0], self._marker_half_px), gate_px[missing] + self._marker_half_px])
+            centre = np.concatenate([unexplained, expected_uv[missing]])
+            regions = np.column_stack([np.floor(centre - half[:, None]), np.ceil(centre + half[:, None]) + 1]).astype(np.int64)
+            cand = find_candidates(image, self.table, self.find_config, gains, regions=regions)
+            blobs = blobs.merged(refine(image, cand, self.table, self.window_config, gains))
+            found = self.identifier.identify(blobs, plane)
+            if _all_in(expected, found.ids):
+                self._note_clutter(c, search, found, regions)
+                return blobs, found, False, regions.shape[0]
+        blobs = detect(image, self.table, self.find_config, gains=gains)
         found = self.identifier.identify(blobs, plane)
-        self._clutter[c] = search[_far_from(search, np.concatenate([found.body_uv, found.head_uv]), self._explained_px)]
-        return blobs, found, True
+        self._clutter[c], self._clutter_tick[c] = np.empty((0, 2)), np.empty(0, np.int64)
+        h, w = image.shape[:2]
+        self._note_clutter(c, search, found, np.array([[0, 0, w, h]]))
+        return blobs, found, True, 0
+
+    def _note_clutter(self, c: int, search: np.ndarray, found: Markers, regions: np.ndarray) -> None:
+        """Replace camera ``c``'s clutter within ``regions`` (just searched at full resolution) by
+        the blobs of the coarse ``search`` there that are in none of the markers ``found``."""
+        def inside(uv: np.ndarray) -> np.ndarray:
+            within = (uv[:, None, :] >= regions[None, :, :2]) & (uv[:, None, :] < regions[None, :, 2:])
+            return np.all(within, axis=2).any(axis=1)
+        discs = np.concatenate([found.body_uv, found.head_uv])
+        new = search[inside(search) & _far_from(search, discs, self._explained_px)]
+        old = ~inside(self._clutter[c])
+        self._clutter[c] = np.concatenate([self._clutter[c][old], new])
+        self._clutter_tick[c] = np.concatenate([self._clutter_tick[c][old], np.full(new.shape[0], self._tick)])
 
     def _measure(self, frame: Frame, found: Markers) -> Measurements:
         xy, theta, err = poses_from_plane(
@@ -380,19 +437,21 @@ class Tracker:
         good = np.isfinite(err) & np.all(np.isfinite(xy), axis=1)
         return Measurements(frame.timestamp, found.ids[good], xy[good], theta[good], err[good])
 
-    def _predicted_pixels(self, c: int, t: float) -> tuple[np.ndarray, np.ndarray]:
+    def _predicted_pixels(self, c: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Predicted disc pixels of the tracked robots in camera ``c`` at time ``t``.
 
         Returns
         -------
-        ``(targets (K, 2), expected ids)``: the body and heading disc pixels that fall inside the
-        image, and the ids of the robots camera ``c`` saw at the previous tick whose discs are
-        predicted well inside it.
+        ``(targets (K, 2), expected ids (E,), their body discs (E, 2), their gates (E,))``: the
+        body and heading disc pixels that fall inside the image; the ids of the robots camera
+        ``c`` saw at the previous tick whose discs are predicted well inside it, with their
+        predicted body disc pixels and their motion-gate radii in pixels (at the cameras' finest
+        scale: never too small).
         """
         tr = self.tracks
         rows = np.flatnonzero(tr.alive)
         if rows.size == 0:
-            return np.empty((0, 2)), np.empty(0, np.int64)
+            return np.empty((0, 2)), np.empty(0, np.int64), np.empty((0, 2)), np.empty(0)
         xy, theta = tr.predict(t)
         m = rows.size
         # Body and heading disc centres on the marker plane, world frame (metres).
@@ -412,8 +471,9 @@ class Tracker:
             near = (u >= 0.0) & (u <= w - 1) & (v >= 0.0) & (v <= hh - 1)
             well = (u >= margin) & (u <= w - 1 - margin) & (v >= margin) & (v <= hh - 1 - margin)
         saw = (tr.cameras_last[rows] >> c) & 1 == 1
-        expected = tr.ids[rows][saw & well[:m] & well[m:]]
-        return uv[near], expected
+        exp = saw & well[:m] & well[m:]
+        gate_px = tr.gate_radius(t)[rows[exp]] * self._px_per_m
+        return uv[near], tr.ids[rows[exp]], uv[:m][exp], gate_px
 
     # ------------------------------------------------------------------ streams
 
