@@ -88,7 +88,8 @@ class DetectConfig:
         Downscaling factor of the find pass (1 = full resolution: needed where the gap between a
         marker's discs is under about 2 px at full resolution).
     patch_px:
-        Side of the refine patch: must hold the largest disc plus the targets' uncertainty.
+        Side of the refine patch (8 to 255): must hold the largest disc plus the targets'
+        uncertainty.
     min_area_px, max_area_px:
         Range of blob areas kept (full-resolution pixels).
     """
@@ -114,8 +115,8 @@ class DetectConfig:
             raise VisionError(f"detect config: split_hue_deg must lie in (0, 180), got {self.split_hue_deg!r}")
         if not isinstance(self.downscale, int) or self.downscale < 1:
             raise VisionError(f"detect config: downscale must be an integer >= 1, got {self.downscale!r}")
-        if not isinstance(self.patch_px, int) or self.patch_px < 8:
-            raise VisionError(f"detect config: patch_px must be an integer >= 8, got {self.patch_px!r}")
+        if not isinstance(self.patch_px, int) or not 8 <= self.patch_px <= 255:
+            raise VisionError(f"detect config: patch_px must be an integer in [8, 255], got {self.patch_px!r}")
         if not 0 < self.min_area_px < self.max_area_px:
             raise VisionError("detect config: need 0 < min_area_px < max_area_px")
 
@@ -516,6 +517,14 @@ def search_candidates(
     return (lo[keep] + hi[keep]) / 2.0 * s + s // 2  # pixel i of the small frame is s i + s // 2
 
 
+@functools.lru_cache(maxsize=4)
+def _row_numbers(p: int, width: int) -> np.ndarray:
+    """``(p, width) uint8``: each pixel's row (for the patches' moments; sliced to the mosaic's width)."""
+    rows = np.repeat(np.arange(p, dtype=np.uint8)[:, None], width, axis=1)
+    rows.flags.writeable = False
+    return rows
+
+
 def refine(
     image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
 ) -> Blobs:
@@ -602,23 +611,24 @@ def refine(
     own8 = (lab3 == np.where(found, chosen, none).astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
     grown8 = cv2.dilate(own8, _KERNEL_3X3)
     floor8 = int(round(config.floor_chroma * 255))
-    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8, dtype=cv2.CV_32F)  # (row, patch x column)
-    # Sums over each patch's rows and columns, then the moments from them. The weights are
-    # integers, so every sum is exact whatever its order (float32 up to 2^24, then float64).
-    grid32 = np.arange(p, dtype=np.float32)
-    col_w = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # (patch, column)
-    row_w = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(p, k).T  # (patch, row)
-    col_wy = cv2.reduce(wgt * grid32[:, None], 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # sum of w y
+    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8)  # (row, patch x column), 0..255
+    # Sums over each patch's rows and columns, then the moments from them, in integers (exact
+    # whatever their order: 8-bit weights, 16-bit weights times rows).
+    col_w = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).astype(np.float64)  # (patch, column)
+    row_w = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(p, k).T.astype(np.float64)
+    wy = cv2.multiply(wgt, _row_numbers(p, 1 << max(12, (k * p - 1).bit_length()))[:, : k * p], dtype=cv2.CV_16U)
+    col_wy = cv2.reduce(wy, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # sum of w y
     sw = col_w.sum(axis=1)
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it
     # (a dark top lets blends of disc and top pass, a light one does not).
-    box = cv2.multiply(cv2.blur(wgt, (3, 3)), own8, dtype=cv2.CV_32F)
-    peak = cv2.reduce(box, 0, cv2.REDUCE_MAX).reshape(k, p).max(axis=1).astype(np.float64)
+    box = cv2.boxFilter(wgt, cv2.CV_16U, (3, 3), normalize=False)
+    box = cv2.bitwise_and(box, box, mask=own8)
+    peak = cv2.reduce(box, 0, cv2.REDUCE_MAX).reshape(k, p).max(axis=1).astype(np.float64) / 9.0
     area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
     ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
     sw = np.where(ok, sw, 1.0)
-    grid = grid32.astype(np.float64)
+    grid = np.arange(p, dtype=np.float64)
     grid2 = np.square(grid)
     # Explicit sums rather than matrix products: BLAS threads stall under load.
     mx = (col_w * grid).sum(axis=1) / sw
