@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -80,6 +81,10 @@ class TrackerConfig:
         Re-estimate each camera's white balance every this many ticks, from the tops of the robots
         it found (neutral by the marker convention; from the frame's most neutral pixels at the
         first frame, or with fewer than four robots in view): the colours are judged after it.
+    threads:
+        Run each camera after the first in a worker thread of its own (OpenCV releases the GIL):
+        a shorter tick on a machine with a free core, at some more CPU time; the tracker's
+        :meth:`Tracker.close` (or ``with``) ends the threads.
     detect, identify, tracking:
         Settings of the stages.
     """
@@ -92,6 +97,7 @@ class TrackerConfig:
     window_margin_px: float = 12.0
     search_downscale: int = 4
     white_balance_every: int = 10
+    threads: bool = False
     detect: DetectConfig = field(default_factory=DetectConfig)
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
@@ -243,6 +249,7 @@ class Tracker:
         self._clutter_tick: list[np.ndarray] = [np.empty(0, np.int64)] * n
         self._gains: list[np.ndarray | None] = [None] * n
         self._tick = 0
+        self._pool: ThreadPoolExecutor | None = None
         self.last: tuple[CameraTick, ...] = ()
 
     # ------------------------------------------------------------------ one tick
@@ -270,9 +277,10 @@ class Tracker:
             t = 0.0
         every = self.config.full_frame_every
         use_full = (every is not None and self._tick % every == 0) or self._needs_full()
-        per_camera: list[Measurements] = []
-        details: list[CameraTick] = []
-        healths: list[CameraHealth] = []
+        per_camera: list = []
+        details: list = []
+        healths: list = []
+        work: list[tuple[int, Frame]] = []
         for c, (cam, frame) in enumerate(zip(self.cameras, frames, strict=True)):
             name = self.names[c]
             if frame is None or not newer[c] or t - frame.timestamp > self.config.max_skew_s:
@@ -295,20 +303,16 @@ class Tracker:
                 )
             self._ok[c] += 1
             self._last_ts[c] = frame.timestamp
-            blobs, found, full, regions = self._camera_tick(c, frame, use_full)
-            per_camera.append(self._measure(frame, found))
-            details.append(CameraTick(name, frame.timestamp, blobs, found, full, regions))
-            healths.append(
-                CameraHealth(
-                    name,
-                    self._ok[c],
-                    self._missing[c],
-                    self._stale[c],
-                    True,
-                    len(blobs),
-                    found.unmatched,
-                    len(found),
-                )
+            per_camera.append(None)
+            details.append(None)
+            healths.append(None)
+            work.append((c, frame))
+        for (c, frame), (blobs, found, full, regions) in zip(work, self._run_cameras(work, use_full), strict=True):
+            name = self.names[c]
+            per_camera[c] = self._measure(frame, found)
+            details[c] = CameraTick(name, frame.timestamp, blobs, found, full, regions)
+            healths[c] = CameraHealth(
+                name, self._ok[c], self._missing[c], self._stale[c], True, len(blobs), found.unmatched, len(found)
             )
         update = self.tracks.step(t, per_camera)
         self._tick += 1
@@ -334,6 +338,29 @@ class Tracker:
             lost=tuple(int(i) for i in np.sort(self.tracks.ids[update.lost])),
             health=health,
         )
+
+    def _run_cameras(self, work: list[tuple[int, Frame]], full: bool) -> list[tuple[Blobs, Markers, bool, int]]:
+        """:meth:`_camera_tick` of each ``(camera, frame)``: the first in this thread, the others in
+        the worker threads when ``config.threads`` (OpenCV releases the GIL)."""
+        if not self.config.threads or len(work) < 2:
+            return [self._camera_tick(c, f, full) for c, f in work]
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(len(self.cameras) - 1, thread_name_prefix="tracker")
+        later = [self._pool.submit(self._camera_tick, c, f, full) for c, f in work[1:]]
+        first = self._camera_tick(*work[0], full)
+        return [first] + [f.result() for f in later]
+
+    def close(self) -> None:
+        """End the worker threads (with ``config.threads``); the tracker can go on without them."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> Tracker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def _needs_full(self) -> bool:
         """Whole-frame detection is needed: nothing is tracked."""
