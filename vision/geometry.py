@@ -168,8 +168,9 @@ class PlaneMap:
         self._v = np.append(np.arange(0.0, h - 1, step_px), h - 1.0)
         uu, vv = np.meshgrid(self._u, self._v)
         plane = camera.image_to_plane(np.column_stack([uu.ravel(), vv.ravel()]), self.z)
-        self._xy_flat = np.ascontiguousarray(plane[:, :2])  # row j * len(u) + i: grid point (u[i], v[j])
-        if not np.all(np.isfinite(self._xy_flat)):
+        # Row j * len(u) + i: grid point (u[i], v[j]): its x, y and the camera's pixel footprint there.
+        self._grid = np.column_stack([plane[:, :2], camera.pixel_footprint(plane)])
+        if not np.all(np.isfinite(self._grid)):
             raise VisionError(f"camera {camera.name!r}: part of its image does not map onto the plane Z = {z} m")
 
     def image_to_plane(self, pixels: np.ndarray, z: float = 0.0) -> np.ndarray:
@@ -179,12 +180,32 @@ class PlaneMap:
         Pixels outside the image are mapped by the camera too.
         """
         pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
-        if float(z) != self.z or pixels.shape[0] == 0:
+        if float(z) != self.z or not self._inside(pixels):
             return self.camera.image_to_plane(pixels, z)
+        return self._map(pixels)[0]
+
+    def plane_and_footprint(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`image_to_plane` on the map's plane, and the pixel footprint (m per pixel) there.
+
+        The footprint is interpolated on the grid (to about 1e-5 of itself): one lookup for both,
+        where :meth:`pixel_footprint` of the mapped points costs about as much again as the mapping.
+        """
+        pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        if not self._inside(pixels):
+            plane = self.camera.image_to_plane(pixels, self.z)
+            return plane, self.camera.pixel_footprint(plane)
+        return self._map(pixels)
+
+    def _inside(self, pixels: np.ndarray) -> bool:
+        """Whether there are pixels and the grid covers them all."""
         u, v = pixels[:, 0], pixels[:, 1]
-        inside = (u >= self._u[0]) & (u <= self._u[-1]) & (v >= self._v[0]) & (v <= self._v[-1])
-        if not inside.all():
-            return self.camera.image_to_plane(pixels, z)
+        return pixels.shape[0] > 0 and bool(
+            np.all((u >= self._u[0]) & (u <= self._u[-1]) & (v >= self._v[0]) & (v <= self._v[-1]))
+        )
+
+    def _map(self, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Plane points ``(N, 3)`` and footprints ``(N,)`` of ``pixels`` the grid covers."""
+        u, v = pixels[:, 0], pixels[:, 1]
         nu = self._u.size
         i = np.minimum(np.searchsorted(self._u, u, side="right") - 1, nu - 2)
         j = np.minimum(np.searchsorted(self._v, v, side="right") - 1, self._v.size - 2)
@@ -193,10 +214,12 @@ class PlaneMap:
         fu = (u - self._u[i])[:, None] / du
         fv = (v - self._v[j])[:, None] / dv
         cell = j * nu + i  # rows of the flattened grid
-        grid = self._xy_flat
+        grid = self._grid
         p00, p01 = grid[cell], grid[cell + 1]
         p10, p11 = grid[cell + nu], grid[cell + nu + 1]
-        xy = (1 - fv) * ((1 - fu) * p00 + fu * p01) + fv * ((1 - fu) * p10 + fu * p11)
+        guess = (1 - fv) * ((1 - fu) * p00 + fu * p01) + fv * ((1 - fu) * p10 + fu * p11)
+        xy, footprint = guess[:, :2], guess[:, 2]
+        p00, p01, p10, p11 = p00[:, :2], p01[:, :2], p10[:, :2], p11[:, :2]
         # Local inverse Jacobian (metres per pixel) of the cell, for the Newton steps.
         d_du = ((p01 - p00) * (1 - fv) + (p11 - p10) * fv) / du
         d_dv = ((p10 - p00) * (1 - fu) + (p11 - p01) * fu) / dv
@@ -207,7 +230,7 @@ class PlaneMap:
             r = self.camera.world_to_image(out) - pixels
             xy = xy - d_du * r[:, :1] - d_dv * r[:, 1:]
         out[:, :2] = xy
-        return out
+        return out, footprint
 
     def pixel_footprint(self, points: np.ndarray) -> np.ndarray:
         """The camera's pixel footprint (m per pixel) at world points ``(N, 3)``."""

@@ -24,7 +24,7 @@ from scipy.optimize import linear_sum_assignment
 
 from vision.detect import Blobs
 from vision.errors import VisionError
-from vision.geometry import PlaneCamera
+from vision.geometry import PlaneCamera, PlaneMap
 from vision.markers import MarkerConfig
 
 _BIG = 1e9
@@ -129,7 +129,8 @@ class Identifier:
             The frame's blobs (colour indices must follow the marker configuration's colour
             order).
         camera:
-            The camera of the frame: gives the expected disc sizes and distances in pixels.
+            The camera of the frame: gives the expected disc sizes and distances in pixels (a
+            :class:`~vision.geometry.PlaneMap` of the marker plane maps and measures in one step).
 
         Returns
         -------
@@ -150,8 +151,11 @@ class Identifier:
         if n < 2:
             return empty
         m = self.markers
-        plane = camera.image_to_plane(blobs.uv, m.height_m)
-        footprint = camera.pixel_footprint(plane)
+        if isinstance(camera, PlaneMap) and camera.z == m.height_m:
+            plane, footprint = camera.plane_and_footprint(blobs.uv)
+        else:
+            plane = camera.image_to_plane(blobs.uv, m.height_m)
+            footprint = camera.pixel_footprint(plane)
         ok = (
             (blobs.colour >= 0)
             & np.isfinite(footprint)
