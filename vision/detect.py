@@ -88,7 +88,8 @@ class DetectConfig:
         Downscaling factor of the find pass (1 = full resolution: needed where the gap between a
         marker's discs is under about 2 px at full resolution).
     patch_px:
-        Side of the refine patch: must hold the largest disc plus the targets' uncertainty.
+        Side of the refine patch (8 to 255): must hold the largest disc plus the targets'
+        uncertainty.
     min_area_px, max_area_px:
         Range of blob areas kept (full-resolution pixels).
     """
@@ -114,8 +115,8 @@ class DetectConfig:
             raise VisionError(f"detect config: split_hue_deg must lie in (0, 180), got {self.split_hue_deg!r}")
         if not isinstance(self.downscale, int) or self.downscale < 1:
             raise VisionError(f"detect config: downscale must be an integer >= 1, got {self.downscale!r}")
-        if not isinstance(self.patch_px, int) or self.patch_px < 8:
-            raise VisionError(f"detect config: patch_px must be an integer >= 8, got {self.patch_px!r}")
+        if not isinstance(self.patch_px, int) or not 8 <= self.patch_px <= 255:
+            raise VisionError(f"detect config: patch_px must be an integer in [8, 255], got {self.patch_px!r}")
         if not 0 < self.min_area_px < self.max_area_px:
             raise VisionError("detect config: need 0 < min_area_px < max_area_px")
 
@@ -170,6 +171,21 @@ class Blobs:
             self.fill[rows],
             self.colour_names,
         )
+
+    def merged(self, other: Blobs) -> Blobs:
+        """These blobs and those of ``other`` (of the same frame) not within 1 px of one of them."""
+        if len(other) == 0:
+            return self
+        if len(self):
+            d2 = np.square(other.uv[:, None, :] - self.uv[None, :, :]).sum(axis=2)
+            other = other.take(d2.min(axis=1) >= 1.0)
+        return Blobs(
+            *(np.concatenate([a, b]) for a, b in zip(self._arrays(), other._arrays(), strict=True)),
+            colour_names=self.colour_names or other.colour_names,
+        )
+
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        return (self.uv, self.area, self.colour, self.hue_deg, self.sat, self.val, self.roundness, self.fill)
 
 
 _KERNEL_3X3 = np.ones((3, 3), np.uint8)
@@ -377,7 +393,12 @@ _FIND_MIN_BOX = 0.25
 
 
 def find_candidates(
-    image: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
+    image: np.ndarray,
+    table: ColourTable,
+    config: DetectConfig,
+    gains: np.ndarray | None = None,
+    *,
+    regions: np.ndarray | None = None,
 ) -> np.ndarray:
     """Positions of the "any marker colour" blobs of a frame (the find pass).
 
@@ -389,12 +410,19 @@ def find_candidates(
         The colour classes (their lowest saturation and value make the "any colour" mask).
     config:
         Detection settings.
+    regions:
+        ``(R, 4)`` boxes ``(x0, y0, x1, y1)`` (pixels, end exclusive) to search instead of the
+        whole frame: they are merged where they overlap and gathered into one mosaic, which is
+        searched as a frame. A blob cut by a region's edge gives a candidate inside its visible
+        part (the refine pass measures the whole blob); regions must hold what is sought whole.
 
     Returns
     -------
     ``(K, 2)`` centres of the blobs' bounding boxes (full-resolution pixels), for the blobs whose
     box is neither too small nor too large for a marker disc and does not touch the image border.
     """
+    if regions is not None:
+        return _find_in_regions(image, table, config, gains, np.asarray(regions, np.int64).reshape(-1, 4))
     s = config.downscale
     h, w = image.shape[:2]
     small = image if s == 1 else cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA)
@@ -430,6 +458,30 @@ def find_candidates(
     return centre * s + (s - 1) / 2.0
 
 
+def _find_in_regions(
+    image: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None, regions: np.ndarray
+) -> np.ndarray:
+    """:func:`find_candidates` in the ``regions`` of ``image`` only (see its ``regions``)."""
+    h, w = image.shape[:2]
+    lo = np.maximum(regions[:, :2], 0)
+    hi = np.minimum(regions[:, 2:], [w, h])
+    ok = np.all(hi > lo, axis=1)
+    if not ok.any():
+        return np.empty((0, 2))
+    # Inclusive corners one pixel in from the ends: _disjoint_regions adds that pixel back.
+    boxes = _disjoint_regions(lo[ok] + 1, hi[ok] - 2, (h, w))
+    mosaic, at = _gather(image, boxes, int(np.sqrt(np.prod(boxes[:, 2:] - boxes[:, :2], axis=1).sum())) + 1)
+    cand = find_candidates(mosaic, table, config, gains)
+    if cand.shape[0] == 0:
+        return cand
+    size = boxes[:, 2:] - boxes[:, :2]
+    px = np.floor(cand)[:, None, :]
+    within = np.all((px >= at[None, :, :]) & (px < at[None, :, :] + size[None, :, :]), axis=2)
+    found = within.any(axis=1)  # (a candidate always lies in a region: zero pixels between them)
+    shift = (boxes[:, :2] - at)[np.argmax(within, axis=1)]
+    return (cand + shift)[found]
+
+
 #: Fewest pixels in the bounding box of a blob of the coarse search.
 _SEARCH_MIN_AREA = 2
 
@@ -463,6 +515,14 @@ def search_candidates(
     inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
     keep = inside & (np.prod(hi - lo + 1, axis=1) >= _SEARCH_MIN_AREA)
     return (lo[keep] + hi[keep]) / 2.0 * s + s // 2  # pixel i of the small frame is s i + s // 2
+
+
+@functools.lru_cache(maxsize=4)
+def _row_numbers(p: int, width: int) -> np.ndarray:
+    """``(p, width) uint8``: each pixel's row (for the patches' moments; sliced to the mosaic's width)."""
+    rows = np.repeat(np.arange(p, dtype=np.uint8)[:, None], width, axis=1)
+    rows.flags.writeable = False
+    return rows
 
 
 def refine(
@@ -551,23 +611,24 @@ def refine(
     own8 = (lab3 == np.where(found, chosen, none).astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
     grown8 = cv2.dilate(own8, _KERNEL_3X3)
     floor8 = int(round(config.floor_chroma * 255))
-    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8, dtype=cv2.CV_32F)  # (row, patch x column)
-    # Sums over each patch's rows and columns, then the moments from them. The weights are
-    # integers, so every sum is exact whatever its order (float32 up to 2^24, then float64).
-    grid32 = np.arange(p, dtype=np.float32)
-    col_w = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # (patch, column)
-    row_w = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(p, k).T  # (patch, row)
-    col_wy = cv2.reduce(wgt * grid32[:, None], 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # sum of w y
+    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8)  # (row, patch x column), 0..255
+    # Sums over each patch's rows and columns, then the moments from them, in integers (exact
+    # whatever their order: 8-bit weights, 16-bit weights times rows).
+    col_w = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).astype(np.float64)  # (patch, column)
+    row_w = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(p, k).T.astype(np.float64)
+    wy = cv2.multiply(wgt, _row_numbers(p, 1 << max(12, (k * p - 1).bit_length()))[:, : k * p], dtype=cv2.CV_16U)
+    col_wy = cv2.reduce(wy, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # sum of w y
     sw = col_w.sum(axis=1)
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it
     # (a dark top lets blends of disc and top pass, a light one does not).
-    box = cv2.multiply(cv2.blur(wgt, (3, 3)), own8, dtype=cv2.CV_32F)
-    peak = cv2.reduce(box, 0, cv2.REDUCE_MAX).reshape(k, p).max(axis=1).astype(np.float64)
+    box = cv2.boxFilter(wgt, cv2.CV_16U, (3, 3), normalize=False)
+    box = cv2.bitwise_and(box, box, mask=own8)
+    peak = cv2.reduce(box, 0, cv2.REDUCE_MAX).reshape(k, p).max(axis=1).astype(np.float64) / 9.0
     area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
     ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
     sw = np.where(ok, sw, 1.0)
-    grid = grid32.astype(np.float64)
+    grid = np.arange(p, dtype=np.float64)
     grid2 = np.square(grid)
     # Explicit sums rather than matrix products: BLAS threads stall under load.
     mx = (col_w * grid).sum(axis=1) / sw
