@@ -31,6 +31,7 @@ import numpy as np
 
 from control.fleet import NSBFleetController
 from control.interface import Obstacles, Rendezvous, TaskKind
+from control.neighbours import RangePairs
 from control.params import NSBParams
 from control.vehicles import Vehicle
 
@@ -92,6 +93,10 @@ class ControlStep:
         ``(k, 2)`` task codes and other parties of the known robots (``ControlInput`` rows).
     task_velocities:
         ``(k, 2, 2)`` each of those tasks' own CLIK velocity (eq. 8), m/s, world frame.
+    pairs:
+        The r-graph of the known robots' positions (``ControlInput.xy``) the controllers found, or
+        ``None`` when no robot was controlled (the local views and metrics of those positions
+        reuse it).
     """
 
     velocity: np.ndarray
@@ -102,6 +107,7 @@ class ControlStep:
     tasks: np.ndarray
     targets: np.ndarray
     task_velocities: np.ndarray
+    pairs: RangePairs | None = None
 
 
 class LocalControl:
@@ -146,6 +152,7 @@ class LocalControl:
         targets = np.full((k, 2), -1, dtype=np.int32)
         own = np.zeros((k, 2, 2))
         rows, known_rows = [], []
+        pairs = None
         for j in range(k):
             rid = int(inp.ids[j])
             if inp.active[j] and rid in self._row:
@@ -157,6 +164,7 @@ class LocalControl:
             out = self.law.step(inp.xy, np.zeros_like(inp.xy), inp.t, self.rendezvous, self.obstacles)
             j = np.array(known_rows)
             tasks[j], targets[j], own[j] = out.tasks[j], out.targets[j], out.task_velocities[j]
+            pairs = out.pairs
             r = np.array(rows)
             vel = out.velocity[j]
             cmd, c, w = self.vehicle.command(vel, inp.theta[np.array(known_rows)], carry[r])
@@ -164,4 +172,4 @@ class LocalControl:
             wheels[r] = np.asarray(w, dtype=np.int64)
         controlled = np.zeros(n, dtype=bool)
         controlled[rows] = True
-        return ControlStep(velocity, command, wheels, new_carry, controlled, tasks, targets, own)
+        return ControlStep(velocity, command, wheels, new_carry, controlled, tasks, targets, own, pairs)

@@ -575,14 +575,14 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                 was_controlled = controlled.copy()
                 log_events(evs)
                 # metrics: the truth when the world is known, else the tracked positions
-                if parts.truth is not None:
-                    _, true_xy, _ = parts.truth(now)
-                    mpos = np.asarray(true_xy, dtype=float)
-                else:
-                    mpos = xy[active]
+                truth = None if parts.truth is None else parts.truth(now)
+                if truth is not None:
+                    mpos, graph = np.asarray(truth[1], dtype=float), None
+                else:  # the controllers' positions: their r-graph when every one is in
+                    mpos, graph = xy[active], step.pairs if active.all() else None
                 point = None if settings.rendezvous is None else settings.rendezvous.at(now)[0]
                 if len(mpos):
-                    final = flock_metrics.measure(mpos, settings.d, settings.r, point)
+                    final = flock_metrics.measure(mpos, settings.d, settings.r, point, pairs=graph)
                     conv.update(now - t0, final.deviation_energy_normalized)
                     connected.update(now - t0, final.components)
                     closest = min(closest, final.min_distance)
@@ -590,7 +590,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                 if rec is not None:
                     rec.record_tick(tick, now, poses=poses, cameras=parts.tracker.last, frames=frames,
                                     inputs=inp, step=step, fleet_ids=ids, health=health, metrics_positions=mpos,
-                                    metrics=final, truth=None if parts.truth is None else parts.truth(now),
+                                    metrics=final, truth=truth,
                                     events=evs, sent=not settings.dry_run)
                 if parts.live is not None:
                     parts.live.log_poses(tick, poses)

@@ -179,7 +179,7 @@ class LoopRecording:
                            "rendezvous": None if s.rendezvous is None else s.rendezvous.at(t)[0].tolist(),
                            "bounds": None if self.bounds is None else [float(b) for b in self.bounds]})
         log(schema.CONTROL_INPUTS, inputs.to_payload())
-        log(schema.LOCAL_VIEWS, local_views_payload(inputs.ids, inputs.xy, s.r))
+        log(schema.LOCAL_VIEWS, local_views_payload(inputs.ids, inputs.xy, s.r, pairs=step.pairs))
         log(schema.TASKS, tasks_payload(inputs.ids, step.tasks, step.targets, step.task_velocities))
         log(schema.COMMANDS, commands_payload(fleet_ids, step.velocity, step.command, wheels=step.wheels, sent=sent))
         links = self._links(fleet_ids, health)

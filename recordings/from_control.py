@@ -21,7 +21,7 @@ import numpy as np
 
 from control.interface import TaskKind
 from control.metrics import FlockMetrics
-from control.neighbours import edges_within
+from control.neighbours import RangePairs, edges_within
 
 _TASK_NAMES = {int(k): k.name.lower() for k in TaskKind if k is not TaskKind.NONE}
 LEVELS = ("info", "warning", "error")
@@ -43,9 +43,20 @@ def closest_pair(positions: np.ndarray) -> tuple[int, int] | None:
     return (int(min(i, j)), int(max(i, j)))
 
 
-def local_views_payload(ids: Sequence[int], positions: np.ndarray, r: float) -> dict[str, Any]:
-    """``/control/local_views``: each robot's neighbours strictly within ``r`` (m) of ``positions``."""
-    edges, _ = edges_within(np.asarray(positions, dtype=float), r)
+def local_views_payload(ids: Sequence[int], positions: np.ndarray, r: float, *,
+                        pairs: RangePairs | None = None) -> dict[str, Any]:
+    """``/control/local_views``: each robot's neighbours strictly within ``r`` (m) of ``positions``.
+
+    ``pairs``: the r-graph of exactly these positions with this ``r`` (``ControlOutput.pairs`` of
+    the controller that was given them), or ``None`` to find it here.
+    """
+    if pairs is None:
+        edges, _ = edges_within(np.asarray(positions, dtype=float), r)
+    elif pairs.r != r or len(pairs.order) != len(ids):
+        raise ValueError(f"local views: the r-graph given is of {len(pairs.order)} robots and r = {pairs.r} m, "
+                         f"not of these {len(ids)} robots and r = {r} m")
+    else:
+        edges, _ = pairs.edges()
     neighbours: list[list[int]] = [[] for _ in ids]
     for i, j in edges.tolist():
         neighbours[i].append(int(ids[j]))
