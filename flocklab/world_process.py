@@ -8,8 +8,8 @@ the robots over the real ptys; frames arrive from the "cameras" through shared m
 - **trigger**: at each vision tick the lab sends ``("capture", k, t)`` down a pipe (a triggered
   camera pair). The world applies the fault schedule at ``t``, renders both cameras, writes each
   image into slot ``k % 2`` of the camera's double buffer in one shared mapping (a file in
-  ``/dev/shm`` mapped by both processes; its name is removed once the world has mapped it, so
-  nothing is left behind however either process ends), and sends one notification on a second
+  ``/dev/shm`` that the lab maps and then the world; the world removes its name as soon as it has
+  mapped it, the lab at the latest when it closes the world), and sends one notification on a second
   pipe: ``(k, [(slot or -1, capture time) per camera], delivery time, true poses, render s)``.
 - **frames** (:class:`SharedFrameSource`): ``read()`` waits (at most ``frame_timeout`` after the
   trigger) for tick ``k``'s notification. A frame's ``timestamp`` is its capture time (the scene's
@@ -96,6 +96,13 @@ def _map_file(path: str, size: int) -> mmap.mmap:
         os.close(fd)
 
 
+def _remove(path: str) -> None:
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
 def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradations: Degradations | None,
                 layout: DemoLayout, start: float, buffer_path: str, ctrl: Connection, frames_out: Connection) -> None:
     """The world process: serve the emulated robots, render on each trigger, until told to stop."""
@@ -104,6 +111,7 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
     parent = os.getppid()
     slots = _layout(layout.cameras)
     pixels = np.frombuffer(_map_file(buffer_path, _buffer_size(slots)), dtype=np.uint8)
+    _remove(buffer_path)  # the lab mapped it before it started this process: the name is not needed
     world = None
     try:
         world = DemoWorld(scenario, clock=lambda: time.monotonic() - start, simulated=False, faults=faults,
@@ -237,7 +245,6 @@ class WorldProcess:
             child_ctrl.close()
             child_frames.close()
             reply = self._wait_ctrl(start_timeout, "start")
-            os.unlink(self._buffer_path)  # both processes hold the mapping: the name is not needed
             if reply[0] != "ready":
                 raise WorldProcessError(f"world process did not start: {reply[1]}")
             self.paths: list[str] = list(reply[1])
@@ -345,10 +352,7 @@ class WorldProcess:
         finally:
             self._ctrl.close()
             self._frames.close()
-            try:
-                os.unlink(self._buffer_path)
-            except FileNotFoundError:
-                pass
+            _remove(self._buffer_path)  # the world removes it once mapped; not if it never came up
 
 
 class SharedFrameSource:

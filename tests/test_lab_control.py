@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -12,6 +13,8 @@ from control.local_view import sense
 from control.params import NSBParams
 from control.vehicles import Unicycle
 from flocklab.lab_control import ControlInput, LocalControl
+from flocklab.loop import LoopSettings
+from recordings.from_control import local_views_payload
 from robots.model import KheperaModel
 
 
@@ -40,3 +43,24 @@ def test_each_controlled_robot_gets_the_per_robot_law_on_its_own_local_view(
         np.testing.assert_allclose(step.velocity[j], expected.velocity, rtol=0, atol=1e-9)
         np.testing.assert_array_equal(step.tasks[j], expected.tasks)
         np.testing.assert_array_equal(step.targets[j], expected.targets)
+    if active.any():  # the controllers' r-graph gives the local views the recording would search for
+        assert local_views_payload(ids, xy, params.r, pairs=step.pairs) == local_views_payload(ids, xy, params.r)
+    else:
+        assert step.pairs is None
+
+
+def test_local_views_refuse_the_r_graph_of_other_positions() -> None:
+    xy = np.array([[0.0, 0.0], [0.2, 0.0], [0.5, 0.0]])
+    params = NSBParams()
+    control = LocalControl([1, 2, 3], params, Unicycle(KheperaModel()))
+    step = control.step(ControlInput(0.0, np.array([1, 2, 3]), xy, np.zeros(3), np.ones(3, bool)), np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="r-graph"):
+        local_views_payload([1, 2], xy[:2], params.r, pairs=step.pairs)
+    with pytest.raises(ValueError, match="r-graph"):
+        local_views_payload([1, 2, 3], xy, params.r / 2, pairs=step.pairs)
+
+
+@pytest.mark.parametrize("field", ["opencv_threads", "switch_interval"])
+def test_loop_settings_name_a_bad_field(field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        LoopSettings(robot_ids=(1,), **{field: 0})

@@ -7,11 +7,13 @@ process, is closed by the ``rigs`` fixture also when a test fails.
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 
@@ -52,6 +54,8 @@ def test_frames_come_from_the_world_process_with_capture_and_delivery_times(rigs
     for f, cam in zip(frames, rig.cameras, strict=True):
         assert f.camera == cam.name and f.image.shape == (cam.image_size[1], cam.image_size[0], 3)
         assert f.timestamp <= f.delivered <= clock.now()
+        assert not f.image.flags.writeable  # a view of the shared buffer, read in place
+    assert not os.path.exists(rig.process._buffer_path)  # mapped by both: its name is gone already
     poses = rig.parts.tracker.process(frames)
     assert sorted(poses.ids.tolist()) == list(rig.settings.robot_ids)  # the tracker sees every robot
     _, true_xy, _ = rig.truth(clock.now())
@@ -63,7 +67,9 @@ def test_frames_come_from_the_world_process_with_capture_and_delivery_times(rigs
 def test_a_run_drives_the_robots_in_the_world_process_and_ends_them_stopped(rigs) -> None:  # noqa: ANN001
     clock = MonotonicClock()
     rig = rigs(clock, scenario=demo_scenario(7), seconds=3.0)
+    opencv_threads = cv2.getNumThreads()
     summary = run_loop(rig.parts, rig.settings, clock)
+    assert cv2.getNumThreads() == opencv_threads  # one OpenCV thread during the run only
     assert summary.stop_confirmed and summary.robots_stopped == list(rig.settings.robot_ids)
     received = [[r for r in emu.received if r.command is not None and r.command.letter == "D"]
                 for emu in rig.emulators]
