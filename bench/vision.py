@@ -2,7 +2,7 @@
 
 Run ``.venv/bin/python bench/vision.py`` (a few minutes). It prints, for 7 and 30 robots, on
 the reference rig (1024x768, 0.78 px/mm) and on the wide rig (1280x720, 0.45 px/mm,
-``vision.rig.wide_rig``), the median, 90th percentile and mean milliseconds of
+``vision.rig.wide_rig``), the median, 90th and 99th percentiles, maximum and mean milliseconds of
 
 * ``copy``: copying one frame (the floor: no detector can be faster than touching it once);
 * ``naive``: the baseline, BGR->HSV then one ``inRange`` + ``connectedComponentsWithStats`` per
@@ -11,13 +11,16 @@ the reference rig (1024x768, 0.78 px/mm) and on the wide rig (1280x720, 0.45 px/
 * ``detect windows``: the same with target positions (the tracker's predicted discs);
 * ``re-acquisition search``: :func:`vision.detect.search_candidates` on both cameras' frames, the
   coarse look for blobs nothing tracked explains that every windowed tick pays;
-* ``tick windowed`` / ``tick whole-frame`` / ``tick average``: one two-camera
-  :meth:`vision.tracker.Tracker.process` end to end on moving robots with the default
-  ``full_frame_every=10``, split into the ticks where both cameras measured windows around the
-  predictions and the ticks where a camera searched its whole frame (every 10 ticks, whenever a
-  robot is not found where it was predicted, and whenever the search finds a blob nothing
-  explains), and over all ticks (what a loop pays on average);
+* ``tick windowed``: one two-camera :meth:`vision.tracker.Tracker.process` end to end on moving
+  robots with the default settings, over the ticks where both cameras measured only windows
+  around the predictions (plus the per-tick search);
+* ``tick all``: the same over every tick of the run, whatever it did (windows, regions looked at
+  at full resolution around unexplained blobs or missed robots, a whole-frame fallback): its
+  p99, max and mean are what a loop pays at worst and on average;
+* ``tick full every 10``: every tick of the run with the whole-frame pass every 10 ticks
+  (``full_frame_every=10``, the former schedule), for comparison;
 * ``tick full every tick``: the same with whole-frame detection at every tick;
+* with ``--threads``, ``tick all, threads``: ``tick all`` with ``TrackerConfig(threads=True)``;
 
 with the median's ratio to the naive baseline measured in the same run. OpenCV runs on one
 thread (``cv2.setNumThreads(1)``). To compare with an older tree, run this script with that
@@ -32,6 +35,8 @@ tree first on ``PYTHONPATH``. Options:
     from its own true position), robots seen by a camera but not reported, and the pose errors.
 ``--robots N``, ``--no-speed``
     Fleet of the memory run and the soak; skip the speed table.
+``--threads``
+    Also time the ticks with the second camera in a worker thread.
 ``--cpu``, ``--rounds N``, ``--ticks N``, ``--repeat N``
     Time the speed table in this thread's CPU time (for a loaded machine); passes of the tracker
     over the rendered ticks; ticks rendered per fleet; repetitions of the single-frame stages.
@@ -93,35 +98,41 @@ def naive(image: np.ndarray, markers: MarkerConfig) -> int:
     return found
 
 
-def percentiles(ms: list[float]) -> tuple[float, float, float]:
-    """Median, 90th percentile and mean of ``ms`` (NaN when empty)."""
+def percentiles(ms: list[float]) -> tuple[float, float, float, float, float]:
+    """Median, 90th and 99th percentiles, maximum and mean of ``ms`` (NaN when empty)."""
     if not ms:
-        return float("nan"), float("nan"), float("nan")
-    return statistics.median(ms), float(np.percentile(ms, 90)), statistics.fmean(ms)
+        return (float("nan"),) * 5
+    return (statistics.median(ms), float(np.percentile(ms, 90)), float(np.percentile(ms, 99)), max(ms),
+            statistics.fmean(ms))
 
 
 def timed_ticks(
     cams: tuple[CameraModel, ...], markers: MarkerConfig, config: TrackerConfig, frames: list[list[Frame]], rounds: int
-) -> tuple[list[float], list[float], int]:
-    """Milliseconds of the windowed and of the whole-frame ticks (a tick is whole-frame when any
-    camera searched its whole frame) over ``rounds`` passes of a fresh tracker over ``frames``;
-    and the whole-frame passes of one round."""
-    windowed, whole, passes = [], [], 0
+) -> tuple[list[float], list[float], dict[str, int]]:
+    """Milliseconds of the windowed ticks (both cameras measured windows only) and of all ticks
+    over ``rounds`` passes of a fresh tracker over ``frames``, and what the ticks of the first
+    round did: how many camera-ticks searched regions, and the whole frame."""
+    windowed, every = [], []
+    counts = {"regions": 0, "whole": 0}
     for r in range(rounds):
-        t = Tracker(cams, markers, config)
-        for k, pair in enumerate(frames):
-            t0 = CLOCK[0]()
-            t.process(pair)
-            ms = (CLOCK[0]() - t0) * 1e3
-            full = [c.full_frame for c in t.last]
-            passes += sum(full) if r == 0 else 0
-            if k >= 2:  # the first ticks always search whole frames (no velocities yet)
-                (whole if any(full) else windowed).append(ms)
-    return windowed, whole, passes
+        with Tracker(cams, markers, config) as t:
+            for k, pair in enumerate(frames):
+                t0 = CLOCK[0]()
+                t.process(pair)
+                ms = (CLOCK[0]() - t0) * 1e3
+                if r == 0 and k >= 2:
+                    counts["regions"] += sum(c.regions > 0 and not c.full_frame for c in t.last)
+                    counts["whole"] += sum(c.full_frame for c in t.last)
+                if k >= 2:  # the first tick searches whole frames (nothing tracked yet)
+                    every.append(ms)
+                    if not any(c.full_frame or c.regions for c in t.last):
+                        windowed.append(ms)
+    return windowed, every, counts
 
 
-def speed_table(repeat: int, ticks: int, rounds: int) -> None:
-    print(f"{'rig':<9} {'robots':>6} {'stage':<22} {'median':>8} {'p90':>8} {'mean':>8} {'x naive':>8}  (ms)")
+def speed_table(repeat: int, ticks: int, rounds: int, threads: bool) -> None:
+    print(f"{'rig':<9} {'robots':>6} {'stage':<22} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8} {'mean':>8} "
+          f"{'x naive':>8}  (ms)")
     rigs = (("1024x768", CAMS, (1.6, 1.0)), ("1280x720", wide_rig(), WIDE_TABLE_M))
     for (rig, cams, arena), n in itertools.product(rigs, (7, 30)):
         markers = default_markers(n)
@@ -140,11 +151,10 @@ def speed_table(repeat: int, ticks: int, rounds: int) -> None:
         vis = truth.visible
         targets = np.concatenate([truth.body_px[vis], truth.heading_px[vis]])
         targets = targets + rng.normal(0, 2.0, targets.shape)
-        def row(name: str, ms: tuple[float, float, float], note: str = "") -> None:
-            med, p90, mean = ms
-            print(f"{rig:<9} {n:>6} {name:<22} {med:8.3f} {p90:8.3f} {mean:8.3f} {med / base:8.3f}  {note}")
+        def row(name: str, ms: tuple[float, ...], note: str = "") -> None:
+            print(f"{rig:<9} {n:>6} {name:<22} " + " ".join(f"{x:8.3f}" for x in ms) + f" {ms[0] / base:8.3f}  {note}")
 
-        def each(fn: Callable[[], object]) -> tuple[float, float, float]:
+        def each(fn: Callable[[], object]) -> tuple[float, ...]:
             out = []
             for _ in range(repeat):
                 t0 = CLOCK[0]()
@@ -163,13 +173,18 @@ def speed_table(repeat: int, ticks: int, rounds: int) -> None:
         search = tracker.config.search_downscale
         row("re-acquisition search", each(lambda: [search_candidates(f.image, table, full_cfg, search) for f in frames[1]]),
             "(2 cameras)")
-        windowed, whole, passes = timed_ticks(cams, markers, TrackerConfig(full_frame_every=10), frames, rounds)
-        row("tick windowed", percentiles(windowed), "(2 cameras; ticks with windows only)")
-        row("tick whole-frame", percentiles(whole),
-            f"(2 cameras; periodic or fallback; {passes} whole-frame passes of {2 * len(frames)} frames)")
-        row("tick average", percentiles(windowed + whole), "(what a loop pays per tick)")
-        _, every, _ = timed_ticks(cams, markers, TrackerConfig(full_frame_every=1), frames, rounds)
-        row("tick full every tick", percentiles(every), "(2 cameras; full_frame_every=1)")
+        frames_n = 2 * len(frames)
+        windowed, every, counts = timed_ticks(cams, markers, TrackerConfig(), frames, rounds)
+        row("tick windowed", percentiles(windowed), "(2 cameras; windows and search only)")
+        row("tick all", percentiles(every),
+            f"(2 cameras; every tick; of {frames_n} frames {counts['regions']} with regions, {counts['whole']} whole)")
+        _, old, counts = timed_ticks(cams, markers, TrackerConfig(full_frame_every=10), frames, rounds)
+        row("tick full every 10", percentiles(old), f"(2 cameras; every tick; {counts['whole']} whole frames)")
+        _, full, _ = timed_ticks(cams, markers, TrackerConfig(full_frame_every=1), frames, rounds)
+        row("tick full every tick", percentiles(full), "(2 cameras; full_frame_every=1)")
+        if threads:
+            _, th, _ = timed_ticks(cams, markers, TrackerConfig(threads=True), frames, rounds)
+            row("tick all, threads", percentiles(th), "(2 cameras; the second in a worker thread)")
 
 
 def memory_run(n_ticks: int, n_robots: int) -> None:
@@ -239,12 +254,13 @@ def main() -> None:
     parser.add_argument("--robots", type=int, default=30, help="robots of the memory run and the soak (default: 30)")
     parser.add_argument("--no-speed", action="store_true", help="skip the speed table (long runs only)")
     parser.add_argument("--cpu", action="store_true", help="time the speed table in thread CPU time, not wall time")
+    parser.add_argument("--threads", action="store_true", help="also time the ticks with a worker thread per camera")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     if args.cpu:
         CLOCK[0] = time.thread_time
     if not args.no_speed:
-        speed_table(args.repeat, args.ticks, args.rounds)
+        speed_table(args.repeat, args.ticks, args.rounds, args.threads)
     if args.memory_ticks:
         memory_run(args.memory_ticks, args.robots)
     if args.soak:

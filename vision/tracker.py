@@ -6,17 +6,21 @@ onto the marker plane (:mod:`vision.geometry`); then assign the markers to the r
 fuse the cameras (:mod:`vision.fusion`) and update the tracks (:mod:`vision.tracks`).
 
 Detection runs on the whole frame (at full resolution, so that a marker's two discs stay apart
-down to a 1 px gap) every ``full_frame_every`` ticks, whenever nothing is tracked yet or a track
-has no velocity estimate yet (just born); in between only patches around the predicted disc
-positions of the tracked robots are examined. A camera falls back to its whole frame at once when
-a robot it saw at the previous tick is not found where it was predicted, or when a cheap search
-of one pixel in every ``search_downscale`` x ``search_downscale`` block
-(:func:`vision.detect.search_candidates`) finds a marker-coloured blob that nothing explains: not
-near a tracked robot's predicted discs, nor where the camera's last whole-frame pass found
-clutter (blobs in no marker: a cup, a loose disc). A robot lost or new is therefore found again
-at the first tick it is visible. A camera that delivers no frame, or only a stale one, is
-reported ``uncovered``: the other goes on, and the robots only it saw coast and are reported
-lost after the configured time.
+down to a 1 px gap) while nothing is tracked. After that a tick examines only patches around the
+predicted disc positions of the tracked robots, plus a cheap search of one pixel in every
+``search_downscale`` x ``search_downscale`` block (:func:`vision.detect.search_candidates`) for
+marker-coloured blobs that nothing explains: not near a blob the windows measured, nor where
+the camera last found clutter (blobs in no marker: a cup, a loose disc). Each unexplained blob,
+and each robot the camera saw at the previous tick that its windows missed, gets a region of
+the frame searched at full resolution as the whole frame would be (the marker around the blob;
+the robot's motion gate), so a robot lost or new is found again at the first tick it is
+visible, at the cost of its region. The whole frame is searched only when a robot the camera saw
+is not found even within its gate (occluded, picked up), or every ``full_frame_every`` ticks
+when that is set. Clutter is looked at again ``clutter_every`` ticks after it was found, so a
+robot put down on clutter is found within that many ticks.
+
+A camera that delivers no frame, or only a stale one, is reported ``uncovered``: the other goes
+on, and the robots only it saw coast and are reported lost after the configured time.
 
 Frames: world (metres, radians), image (pixels, OpenCV's convention); times are seconds on the
 run clock, mid-exposure.
