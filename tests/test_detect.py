@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
-from vision.detect import Blobs, ColourTable, DetectConfig, detect, find_candidates
+from vision.detect import Blobs, ColourTable, DetectConfig, detect, find_candidates, refine
 from vision.errors import VisionError
 from vision.markers import default_markers
 
@@ -120,6 +120,38 @@ def test_find_pass_positions_are_near_the_blobs() -> None:
     assert np.hypot(*(cand[0] - (321.4, 222.8))) < 1.0
 
 
+def test_regions_give_the_candidates_of_the_whole_frame_within_them() -> None:
+    rng = np.random.default_rng(9)
+    img = floor(rng)
+    uv = np.array([[100.0, 100.0], [140.0, 110.0], [500.0, 400.0], [900.0, 700.0], [700.0, 200.0]])
+    for k, p in enumerate(uv):
+        disc(img, tuple(p + rng.uniform(-0.5, 0.5, 2)), 10.0, MARKERS.paint[MARKERS.colour_names[k % 6]])
+    whole = find_candidates(img, TABLE, CFG)
+    # Two overlapping regions (merged), one elsewhere, one reaching out of the frame; the disc
+    # at (700, 200) lies in none.
+    regions = np.array([[60, 60, 130, 150], [110, 70, 200, 160], [450, 350, 560, 450], [860, 660, 1100, 800]])
+    got = find_candidates(img, TABLE, CFG, regions=regions)
+    want = whole[np.hypot(whole[:, 0] - 700.0, whole[:, 1] - 200.0) > 20]
+    assert got.shape == want.shape == (4, 2)
+    assert cKDTree(got).query(want)[0].max() <= 1.0  # the centres of the blobs' boxes
+    # ... and the blobs measured there are the whole frame's.
+    blobs, full = refine(img, got, TABLE, CFG), detect(img, TABLE, CFG)
+    i = cKDTree(full.uv).query(blobs.uv)[1]
+    np.testing.assert_allclose(blobs.uv, full.uv[i], atol=1e-9)
+    assert find_candidates(img, TABLE, CFG, regions=np.array([[-50, -50, -10, -10]])).shape == (0, 2)
+
+
+def test_merged_keeps_one_copy_of_each_blob() -> None:
+    img = floor(np.random.default_rng(10))
+    disc(img, (100.0, 100.0), 10.5, MARKERS.paint["red"])
+    disc(img, (300.0, 100.0), 10.5, MARKERS.paint["blue"])
+    blobs = detect(img, TABLE, CFG)
+    both = blobs.take(np.array([0])).merged(blobs)
+    assert len(both) == 2 and both.colour_names == blobs.colour_names
+    np.testing.assert_array_equal(np.sort(both.uv, axis=0), np.sort(blobs.uv, axis=0))
+    assert len(Blobs().merged(blobs)) == 2 and blobs.merged(Blobs()) is blobs
+
+
 def test_bad_images_and_configs_are_errors() -> None:
     with pytest.raises(VisionError, match="uint8"):
         detect(np.zeros((10, 10), np.uint8), TABLE)
@@ -127,6 +159,8 @@ def test_bad_images_and_configs_are_errors() -> None:
         DetectConfig(downscale=0)
     with pytest.raises(VisionError, match="patch_px"):
         DetectConfig(patch_px=3)
+    with pytest.raises(VisionError, match="patch_px"):
+        DetectConfig(patch_px=256)
     with pytest.raises(VisionError, match="no colour"):
         ColourTable({})
 

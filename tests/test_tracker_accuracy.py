@@ -13,6 +13,7 @@ count.
 from __future__ import annotations
 
 import itertools
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -333,6 +334,25 @@ def test_windowed_detection_gives_the_poses_of_whole_frame_detection(renderers: 
     assert used_windows >= 6  # after the first two ticks, windows did the work
 
 
+def test_worker_threads_give_the_same_poses_and_end_on_close(renderers: dict[int, Renderer]) -> None:
+    r = renderers[7]
+    worlds = list(itertools.islice(random_walk(r.markers.ids, rng=17), 4))
+    rng = np.random.default_rng(17)
+    frames = [frames_of(r, w, k, Degradations.realistic(), rng)[0] for k, w in enumerate(worlds)]
+    plain = Tracker(CAMS, r.markers)
+    with Tracker(CAMS, r.markers, TrackerConfig(threads=True)) as threaded:
+        for pair in frames:
+            a, b = plain.process(pair), threaded.process(pair)
+            np.testing.assert_array_equal(a.ids, b.ids)
+            np.testing.assert_array_equal(a.xy, b.xy)
+        assert any(t.name.startswith("tracker") for t in threading.enumerate())
+    assert not any(t.name.startswith("tracker") for t in threading.enumerate())
+    with pytest.raises(VisionError, match="full_frame_every"):
+        TrackerConfig(full_frame_every=0)
+    with pytest.raises(VisionError, match="clutter_every"):
+        TrackerConfig(clutter_every=0)
+
+
 def test_paced_stream_gives_the_same_poses(renderers: dict[int, Renderer]) -> None:
     r = renderers[7]
     worlds = list(itertools.islice(random_walk(r.markers.ids, rng=14), 3))
@@ -427,7 +447,7 @@ def test_a_robot_put_back_is_found_at_the_first_tick_it_is_visible() -> None:
         if 3 <= k < 7:
             keep[2] = False  # robot 3 is picked up ...
         if k >= 7:
-            here[2] = [0.5, 0.1]  # ... and put back elsewhere, between two periodic whole-frame passes
+            here[2] = [0.5, 0.1]  # ... and put back elsewhere
         w = Scene(k * PERIOD, markers.ids[keep], here[keep], np.zeros(int(keep.sum())))
         frames = [Frame(renderer.render(c, w, Degradations.realistic(), rng).image, w.t, c.name, k) for c in WIDE]
         poses = tracker.process(frames)
@@ -435,3 +455,18 @@ def test_a_robot_put_back_is_found_at_the_first_tick_it_is_visible() -> None:
             row = poses.index_of(3)
             assert row is not None and poses.age[row] == 0, f"tick {k}"
             assert np.hypot(*(poses.xy[row] - here[2])) < 1e-3
+        if k == 7:  # found in a region around the blob the coarse search could not explain
+            assert not any(c.full_frame for c in tracker.last) and any(c.regions for c in tracker.last)
+
+
+def test_moving_robots_cost_no_whole_frame_after_the_first_tick(renderers: dict[int, Renderer]) -> None:
+    r = renderers[30]
+    worlds = random_walk(r.markers.ids, speed=0.15, min_separation=0.08, rng=16)
+    tracker = Tracker(CAMS, r.markers)
+    rng = np.random.default_rng(16)
+    score = Score()
+    for k, world in enumerate(itertools.islice(worlds, 12)):
+        frames, visible = frames_of(r, world, k, Degradations.realistic(), rng)
+        score.add(tracker.process(frames), world, visible)
+        assert all(c.full_frame for c in tracker.last) == (k == 0), f"tick {k}"
+    assert score.swaps == 0 and score.unseen == 0
