@@ -234,11 +234,6 @@ def _balanced(image: np.ndarray, gains: np.ndarray | None) -> np.ndarray:
     return cv2.LUT(image, lut) if matrix is None else cv2.transform(image, matrix)
 
 
-def _chroma(hsv: np.ndarray) -> np.ndarray:
-    """``(H, W) uint8`` chroma (saturation times value over 255) of an 8-bit HSV image."""
-    return cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
-
-
 def colour_mask(
     hsv: np.ndarray, table: ColourTable, config: DetectConfig, *, chroma8: np.ndarray | None = None
 ) -> np.ndarray:
@@ -253,9 +248,30 @@ def colour_mask(
     chroma8:
         The chroma of ``hsv`` (saturation times value over 255) when the caller has it already.
     """
-    mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
-    chroma = _chroma(hsv) if chroma8 is None else chroma8
-    mask = cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE))
+    return _mask_and_chroma(hsv, table, config, chroma8)[0]
+
+
+def _bright_and_coloured(
+    hsv: np.ndarray, table: ColourTable, config: DetectConfig, chroma8: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The mask of the pixels saturated, bright and chromatic enough for a marker colour (before
+    the hue split), and the chroma (saturation times value over 255) of ``hsv``."""
+    # Two extracted channels and single-channel thresholds cost less than a three-channel
+    # inRange (whose hue bounds take every hue) beside the extractions the chroma needs anyway.
+    _, sat_lo, val_lo = _any_colour_low(config, table)
+    sat, val = cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2)
+    chroma = cv2.multiply(sat, val, scale=1.0 / 255.0) if chroma8 is None else chroma8
+    mask = cv2.bitwise_and(
+        cv2.threshold(sat, sat_lo - 1, 255, cv2.THRESH_BINARY)[1], cv2.threshold(val, val_lo - 1, 255, cv2.THRESH_BINARY)[1]
+    )
+    return cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE)), chroma
+
+
+def _mask_and_chroma(
+    hsv: np.ndarray, table: ColourTable, config: DetectConfig, chroma8: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`colour_mask` of ``hsv`` and its chroma (``(H, W) uint8`` each)."""
+    mask, chroma = _bright_and_coloured(hsv, table, config, chroma8)
     unmasked = cv2.bitwise_not(mask)
     hue = cv2.extractChannel(hsv, 0)
     spread = None
@@ -265,7 +281,7 @@ def colour_mask(
         d = cv2.subtract(top, bottom)
         spread = d if spread is None else cv2.min(spread, d)
     assert spread is not None
-    return cv2.bitwise_and(mask, cv2.compare(spread, config.split_hue_deg / 2.0, cv2.CMP_LE))
+    return cv2.bitwise_and(mask, cv2.compare(spread, config.split_hue_deg / 2.0, cv2.CMP_LE)), chroma
 
 
 class ColourTable:
@@ -507,9 +523,7 @@ def search_candidates(
     h, w = image.shape[:2]
     small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_NEAREST_EXACT)
     hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
-    mask = cv2.inRange(hsv, _any_colour_low(config, table), (180, 255, 255))
-    chroma = cv2.multiply(cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2), scale=1.0 / 255.0)
-    mask = cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE))
+    mask = _bright_and_coloured(hsv, table, config)[0]
     lo, hi = _contour_boxes(mask)
     sh, sw = mask.shape
     inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
@@ -563,8 +577,7 @@ def refine(
         patches[:, i] = image[y : y + p, x : x + p]
     mosaic = patches.reshape(p, k * p, 3)
     hsv = cv2.cvtColor(_balanced(mosaic, gains), cv2.COLOR_BGR2HSV)
-    chroma8 = _chroma(hsv)
-    mask = colour_mask(hsv, table, config, chroma8=chroma8)
+    mask, chroma8 = _mask_and_chroma(hsv, table, config)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
     # 16-bit labels (cheaper to compare) when there cannot be 65 535 components: at most one
     # per 2x2 pixels with 8-connectivity.
