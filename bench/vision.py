@@ -23,8 +23,7 @@ the reference rig (1024x768, 0.78 px/mm) and on the wide rig (1280x720, 0.45 px/
 * with ``--threads``, ``tick all, threads``: ``tick all`` with ``TrackerConfig(threads=True)``;
 
 with the median's ratio to the naive baseline measured in the same run. OpenCV runs on one
-thread (``cv2.setNumThreads(1)``). To compare with an older tree, run this script with that
-tree first on ``PYTHONPATH``. Options:
+thread (``cv2.setNumThreads(1)``). Options:
 
 ``--memory-ticks N``
     Run N two-camera ticks (robots driving a circle, one period of frames rendered once and
@@ -37,6 +36,10 @@ tree first on ``PYTHONPATH``. Options:
     Fleet of the memory run and the soak; skip the speed table.
 ``--threads``
     Also time the ticks with the second camera in a worker thread.
+``--baseline TREE``
+    Also time the ticks of the tracker of another source tree (``git worktree add /tmp/old
+    COMMIT``), with its own defaults, its passes interleaved with this tree's in the same
+    process: ``baseline windowed`` gives the ratio of the two medians.
 ``--cpu``, ``--rounds N``, ``--ticks N``, ``--repeat N``
     Time the speed table in this thread's CPU time (for a loaded machine); passes of the tracker
     over the rendered ticks; ticks rendered per fleet; repetitions of the single-frame stages.
@@ -48,12 +51,15 @@ The issue's long runs: ``bench/vision.py --no-speed --memory-ticks 10000 --soak 
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib
 import itertools
 import statistics
 import sys
 import time
 import tracemalloc
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 # This script is named like the package it measures: keep its own folder off the import path.
@@ -106,31 +112,62 @@ def percentiles(ms: list[float]) -> tuple[float, float, float, float, float]:
             statistics.fmean(ms))
 
 
-def timed_ticks(
-    cams: tuple[CameraModel, ...], markers: MarkerConfig, config: TrackerConfig, frames: list[list[Frame]], rounds: int
-) -> tuple[list[float], list[float], dict[str, int]]:
+@dataclass
+class Ticks:
     """Milliseconds of the windowed ticks (both cameras measured windows only) and of all ticks
-    over ``rounds`` passes of a fresh tracker over ``frames``, and what the ticks of the first
-    round did: how many camera-ticks searched regions, and the whole frame."""
-    windowed, every = [], []
-    counts = {"regions": 0, "whole": 0}
+    of a tracker's passes over the rendered ticks, and what the ticks of its first pass did: how
+    many camera-ticks searched regions, and the whole frame."""
+
+    windowed: list[float] = field(default_factory=list)
+    every: list[float] = field(default_factory=list)
+    regions: int = 0
+    whole: int = 0
+
+
+def timed_ticks(factories: Sequence[Callable[[], Tracker]], frames: list[list[Frame]], rounds: int) -> list[Ticks]:
+    """:class:`Ticks` of fresh trackers from each factory over ``frames``, ``rounds`` passes each,
+    the factories' passes interleaved (so that a changing load weighs on all alike)."""
+    out = [Ticks() for _ in factories]
     for r in range(rounds):
-        with Tracker(cams, markers, config) as t:
+        for make, ticks in zip(factories, out, strict=True):
+            t = make()
             for k, pair in enumerate(frames):
                 t0 = CLOCK[0]()
                 t.process(pair)
                 ms = (CLOCK[0]() - t0) * 1e3
+                regions = [getattr(c, "regions", 0) > 0 and not c.full_frame for c in t.last]
                 if r == 0 and k >= 2:
-                    counts["regions"] += sum(c.regions > 0 and not c.full_frame for c in t.last)
-                    counts["whole"] += sum(c.full_frame for c in t.last)
+                    ticks.regions += sum(regions)
+                    ticks.whole += sum(c.full_frame for c in t.last)
                 if k >= 2:  # the first tick searches whole frames (nothing tracked yet)
-                    every.append(ms)
-                    if not any(c.full_frame or c.regions for c in t.last):
-                        windowed.append(ms)
-    return windowed, every, counts
+                    ticks.every.append(ms)
+                    if not any(c.full_frame for c in t.last) and not any(regions):
+                        ticks.windowed.append(ms)
+            if hasattr(t, "close"):
+                t.close()
+    return out
 
 
-def speed_table(repeat: int, ticks: int, rounds: int, threads: bool) -> None:
+def baseline_tracker(tree: str) -> tuple[Callable[..., Tracker], type, Callable[[int], MarkerConfig]]:
+    """``Tracker``, ``TrackerConfig`` and ``default_markers`` of another source tree (e.g. a
+    ``git worktree`` of an older commit), imported beside this tree's own modules."""
+    packages = ("vision", "calibration")
+    mine = {k: m for k, m in sys.modules.items() if k.split(".")[0] in packages}
+    for k in mine:
+        del sys.modules[k]
+    sys.path.insert(0, str(Path(tree).resolve()))
+    try:
+        tracker = importlib.import_module("vision.tracker")
+        markers = importlib.import_module("vision.markers")
+    finally:
+        sys.path.pop(0)
+        for k in [k for k in sys.modules if k.split(".")[0] in packages]:
+            del sys.modules[k]
+        sys.modules.update(mine)
+    return tracker.Tracker, tracker.TrackerConfig, markers.default_markers
+
+
+def speed_table(repeat: int, ticks: int, rounds: int, threads: bool, baseline: tuple | None = None) -> None:
     print(f"{'rig':<9} {'robots':>6} {'stage':<22} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8} {'mean':>8} "
           f"{'x naive':>8}  (ms)")
     rigs = (("1024x768", CAMS, (1.6, 1.0)), ("1280x720", wide_rig(), WIDE_TABLE_M))
@@ -173,18 +210,27 @@ def speed_table(repeat: int, ticks: int, rounds: int, threads: bool) -> None:
         search = tracker.config.search_downscale
         row("re-acquisition search", each(lambda: [search_candidates(f.image, table, full_cfg, search) for f in frames[1]]),
             "(2 cameras)")
-        frames_n = 2 * len(frames)
-        windowed, every, counts = timed_ticks(cams, markers, TrackerConfig(), frames, rounds)
-        row("tick windowed", percentiles(windowed), "(2 cameras; windows and search only)")
-        row("tick all", percentiles(every),
-            f"(2 cameras; every tick; of {frames_n} frames {counts['regions']} with regions, {counts['whole']} whole)")
-        _, old, counts = timed_ticks(cams, markers, TrackerConfig(full_frame_every=10), frames, rounds)
-        row("tick full every 10", percentiles(old), f"(2 cameras; every tick; {counts['whole']} whole frames)")
-        _, full, _ = timed_ticks(cams, markers, TrackerConfig(full_frame_every=1), frames, rounds)
-        row("tick full every tick", percentiles(full), "(2 cameras; full_frame_every=1)")
+        configs = [TrackerConfig(), TrackerConfig(full_frame_every=10), TrackerConfig(full_frame_every=1)]
+        configs += [TrackerConfig(threads=True)] if threads else []
+        factories: list[Callable[[], Tracker]] = [functools.partial(Tracker, cams, markers, c) for c in configs]
+        if baseline is not None:
+            make, make_config, make_markers = baseline
+            factories.append(functools.partial(make, cams, make_markers(n), make_config()))
+        runs = timed_ticks(factories, frames, rounds)
+        new, old, full = runs[:3]
+        frames_n = 2 * (len(frames) - 2)
+        row("tick windowed", percentiles(new.windowed), "(2 cameras; windows and search only)")
+        row("tick all", percentiles(new.every),
+            f"(2 cameras; every tick; of {frames_n} frames {new.regions} with regions, {new.whole} whole)")
+        row("tick full every 10", percentiles(old.every), f"(2 cameras; every tick; {old.whole} whole frames)")
+        row("tick full every tick", percentiles(full.every), "(2 cameras; full_frame_every=1)")
         if threads:
-            _, th, _ = timed_ticks(cams, markers, TrackerConfig(threads=True), frames, rounds)
-            row("tick all, threads", percentiles(th), "(2 cameras; the second in a worker thread)")
+            row("tick all, threads", percentiles(runs[3].every), "(2 cameras; the second in a worker thread)")
+        if baseline is not None:
+            b = runs[-1]
+            ratio = statistics.median(new.windowed) / statistics.median(b.windowed)
+            row("baseline windowed", percentiles(b.windowed), f"(the baseline tree; this tree's median is {ratio:.3f} of it)")
+            row("baseline all", percentiles(b.every), f"(the baseline tree, its defaults; {b.whole} whole frames)")
 
 
 def memory_run(n_ticks: int, n_robots: int) -> None:
@@ -255,12 +301,14 @@ def main() -> None:
     parser.add_argument("--no-speed", action="store_true", help="skip the speed table (long runs only)")
     parser.add_argument("--cpu", action="store_true", help="time the speed table in thread CPU time, not wall time")
     parser.add_argument("--threads", action="store_true", help="also time the ticks with a worker thread per camera")
+    parser.add_argument("--baseline", metavar="TREE", help="also time the ticks of the tracker of another source tree")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     if args.cpu:
         CLOCK[0] = time.thread_time
     if not args.no_speed:
-        speed_table(args.repeat, args.ticks, args.rounds, args.threads)
+        speed_table(args.repeat, args.ticks, args.rounds, args.threads,
+                    baseline_tracker(args.baseline) if args.baseline else None)
     if args.memory_ticks:
         memory_run(args.memory_ticks, args.robots)
     if args.soak:
