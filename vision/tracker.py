@@ -281,10 +281,10 @@ class Tracker:
             t = 0.0
         every = self.config.full_frame_every
         use_full = (every is not None and self._tick % every == 0) or self._needs_full()
-        per_camera: list = []
-        details: list = []
-        healths: list = []
-        work: list[tuple[int, Frame]] = []
+        per_camera: list[Measurements] = []
+        details: list[CameraTick] = []
+        healths: list[CameraHealth] = []
+        work: list[tuple[int, Frame]] = []  # the cameras with a fresh frame, measured below
         for c, (cam, frame) in enumerate(zip(self.cameras, frames, strict=True)):
             name = self.names[c]
             if frame is None or not newer[c] or t - frame.timestamp > self.config.max_skew_s:
@@ -307,9 +307,9 @@ class Tracker:
                 )
             self._ok[c] += 1
             self._last_ts[c] = frame.timestamp
-            per_camera.append(None)
-            details.append(None)
-            healths.append(None)
+            per_camera.append(Measurements.empty(t))
+            details.append(CameraTick(name, frame.timestamp, None, None, False))
+            healths.append(CameraHealth(name, self._ok[c], self._missing[c], self._stale[c], True))
             work.append((c, frame))
         for (c, frame), (blobs, found, full, regions) in zip(work, self._run_cameras(work, use_full), strict=True):
             name = self.names[c]
