@@ -41,7 +41,7 @@ thread (``cv2.setNumThreads(1)``). Options:
     COMMIT``), with its own defaults, its passes interleaved with this tree's in the same
     process: ``baseline windowed`` gives the ratio of the two medians.
 ``--cpu``, ``--rounds N``, ``--ticks N``, ``--repeat N``
-    Time the speed table in this thread's CPU time (for a loaded machine); passes of the tracker
+    Time the speed table in this process's CPU time, all its threads (for a loaded machine); passes of the tracker
     over the rendered ticks; ticks rendered per fleet; repetitions of the single-frame stages.
 
 The issue's long runs: ``bench/vision.py --no-speed --memory-ticks 10000 --soak 10000 --robots 30``
@@ -82,7 +82,7 @@ from vision.rig import WIDE_TABLE_M, synthetic_rig, wide_rig  # noqa: E402
 from vision.tracker import Tracker, TrackerConfig  # noqa: E402
 
 CAMS = synthetic_rig()
-#: The clock of the speed table: wall time, or with ``--cpu`` this thread's CPU time (steadier on
+#: The clock of the speed table: wall time, or with ``--cpu`` this process's CPU time (steadier on
 #: a loaded machine: it leaves out the time other processes hold the cores).
 CLOCK: list[Callable[[], float]] = [time.perf_counter]
 
@@ -299,13 +299,13 @@ def main() -> None:
     parser.add_argument("--soak", type=int, default=0, metavar="N", help="also render and track N ticks, counting swaps")
     parser.add_argument("--robots", type=int, default=30, help="robots of the memory run and the soak (default: 30)")
     parser.add_argument("--no-speed", action="store_true", help="skip the speed table (long runs only)")
-    parser.add_argument("--cpu", action="store_true", help="time the speed table in thread CPU time, not wall time")
+    parser.add_argument("--cpu", action="store_true", help="time the speed table in process CPU time, not wall time")
     parser.add_argument("--threads", action="store_true", help="also time the ticks with a worker thread per camera")
     parser.add_argument("--baseline", metavar="TREE", help="also time the ticks of the tracker of another source tree")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     if args.cpu:
-        CLOCK[0] = time.thread_time
+        CLOCK[0] = time.process_time
     if not args.no_speed:
         speed_table(args.repeat, args.ticks, args.rounds, args.threads,
                     baseline_tracker(args.baseline) if args.baseline else None)
