@@ -229,7 +229,8 @@ def speed_table(repeat: int, ticks: int, rounds: int, threads: bool, baseline: t
         if baseline is not None:
             b = runs[-1]
             ratio = statistics.median(new.windowed) / statistics.median(b.windowed)
-            row("baseline windowed", percentiles(b.windowed), f"(the baseline tree; this tree's median is {ratio:.3f} of it)")
+            row("baseline windowed", percentiles(b.windowed),
+                f"(the baseline tree; this tree's median is {ratio:.3f} of it)")
             row("baseline all", percentiles(b.every), f"(the baseline tree, its defaults; {b.whole} whole frames)")
 
 

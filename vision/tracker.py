@@ -429,13 +429,15 @@ class Tracker:
             targets, expected, expected_uv, gate_px = self._predicted_pixels(c, frame.timestamp)
             blobs = detect(image, self.table, self.window_config, targets=targets, gains=gains)
             found = self.identifier.identify(blobs, plane)
-            unexplained = search[_far_from(search, np.concatenate([blobs.uv, self._clutter[c]]), self._explained_px)]
+            known = np.concatenate([blobs.uv, self._clutter[c]])
+            unexplained = search[_far_from(search, known, self._explained_px)]
             missing = ~_each_in(expected, found.ids)
             if unexplained.shape[0] == 0 and not missing.any():
                 return blobs, found, False, 0
-            half = np.concatenate([np.full(unexplained.shape[0], self._marker_half_px), gate_px[missing] + self._marker_half_px])
             centre = np.concatenate([unexplained, expected_uv[missing]])
-            regions = np.column_stack([np.floor(centre - half[:, None]), np.ceil(centre + half[:, None]) + 1]).astype(np.int64)
+            half = self._marker_half_px + np.concatenate([np.zeros(unexplained.shape[0]), gate_px[missing]])
+            regions = np.column_stack([np.floor(centre - half[:, None]), np.ceil(centre + half[:, None]) + 1])
+            regions = regions.astype(np.int64)  # (x0, y0, x1, y1), end exclusive
             cand = find_candidates(image, self.table, self.find_config, gains, regions=regions)
             blobs = blobs.merged(refine(image, cand, self.table, self.window_config, gains))
             found = self.identifier.identify(blobs, plane)
