@@ -2,7 +2,7 @@
 
 Run ``.venv/bin/python bench/vision.py`` (a few minutes). It prints, for 7 and 30 robots, on
 the reference rig (1024x768, 0.78 px/mm) and on the wide rig (1280x720, 0.45 px/mm,
-``vision.rig.wide_rig``), the median, 90th percentile and mean milliseconds of
+``vision.rig.wide_rig``), the median, 90th and 99th percentiles, maximum and mean milliseconds of
 
 * ``copy``: copying one frame (the floor: no detector can be faster than touching it once);
 * ``naive``: the baseline, BGR->HSV then one ``inRange`` + ``connectedComponentsWithStats`` per
@@ -11,17 +11,19 @@ the reference rig (1024x768, 0.78 px/mm) and on the wide rig (1280x720, 0.45 px/
 * ``detect windows``: the same with target positions (the tracker's predicted discs);
 * ``re-acquisition search``: :func:`vision.detect.search_candidates` on both cameras' frames, the
   coarse look for blobs nothing tracked explains that every windowed tick pays;
-* ``tick windowed`` / ``tick whole-frame`` / ``tick average``: one two-camera
-  :meth:`vision.tracker.Tracker.process` end to end on moving robots with the default
-  ``full_frame_every=10``, split into the ticks where both cameras measured windows around the
-  predictions and the ticks where a camera searched its whole frame (every 10 ticks, whenever a
-  robot is not found where it was predicted, and whenever the search finds a blob nothing
-  explains), and over all ticks (what a loop pays on average);
+* ``tick windowed``: one two-camera :meth:`vision.tracker.Tracker.process` end to end on moving
+  robots with the default settings, over the ticks where both cameras measured only windows
+  around the predictions (plus the per-tick search);
+* ``tick all``: the same over every tick of the run, whatever it did (windows, regions looked at
+  at full resolution around unexplained blobs or missed robots, a whole-frame fallback): its
+  p99, max and mean are what a loop pays at worst and on average;
+* ``tick full every 10``: every tick of the run with the whole-frame pass every 10 ticks
+  (``full_frame_every=10``, the former schedule), for comparison;
 * ``tick full every tick``: the same with whole-frame detection at every tick;
+* with ``--threads``, ``tick all, threads``: ``tick all`` with ``TrackerConfig(threads=True)``;
 
 with the median's ratio to the naive baseline measured in the same run. OpenCV runs on one
-thread (``cv2.setNumThreads(1)``). To compare with an older tree, run this script with that
-tree first on ``PYTHONPATH``. Options:
+thread (``cv2.setNumThreads(1)``). Options:
 
 ``--memory-ticks N``
     Run N two-camera ticks (robots driving a circle, one period of frames rendered once and
@@ -32,8 +34,14 @@ tree first on ``PYTHONPATH``. Options:
     from its own true position), robots seen by a camera but not reported, and the pose errors.
 ``--robots N``, ``--no-speed``
     Fleet of the memory run and the soak; skip the speed table.
+``--threads``
+    Also time the ticks with the second camera in a worker thread.
+``--baseline TREE``
+    Also time the ticks of the tracker of another source tree (``git worktree add /tmp/old
+    COMMIT``), with its own defaults, its passes interleaved with this tree's in the same
+    process: ``baseline windowed`` gives the ratio of the two medians.
 ``--cpu``, ``--rounds N``, ``--ticks N``, ``--repeat N``
-    Time the speed table in this thread's CPU time (for a loaded machine); passes of the tracker
+    Time the speed table in this process's CPU time, all its threads (for a loaded machine); passes of the tracker
     over the rendered ticks; ticks rendered per fleet; repetitions of the single-frame stages.
 
 The issue's long runs: ``bench/vision.py --no-speed --memory-ticks 10000 --soak 10000 --robots 30``
@@ -43,12 +51,15 @@ The issue's long runs: ``bench/vision.py --no-speed --memory-ticks 10000 --soak 
 from __future__ import annotations
 
 import argparse
+import functools
+import importlib
 import itertools
 import statistics
 import sys
 import time
 import tracemalloc
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 # This script is named like the package it measures: keep its own folder off the import path.
@@ -71,7 +82,7 @@ from vision.rig import WIDE_TABLE_M, synthetic_rig, wide_rig  # noqa: E402
 from vision.tracker import Tracker, TrackerConfig  # noqa: E402
 
 CAMS = synthetic_rig()
-#: The clock of the speed table: wall time, or with ``--cpu`` this thread's CPU time (steadier on
+#: The clock of the speed table: wall time, or with ``--cpu`` this process's CPU time (steadier on
 #: a loaded machine: it leaves out the time other processes hold the cores).
 CLOCK: list[Callable[[], float]] = [time.perf_counter]
 
@@ -93,35 +104,72 @@ def naive(image: np.ndarray, markers: MarkerConfig) -> int:
     return found
 
 
-def percentiles(ms: list[float]) -> tuple[float, float, float]:
-    """Median, 90th percentile and mean of ``ms`` (NaN when empty)."""
+def percentiles(ms: list[float]) -> tuple[float, float, float, float, float]:
+    """Median, 90th and 99th percentiles, maximum and mean of ``ms`` (NaN when empty)."""
     if not ms:
-        return float("nan"), float("nan"), float("nan")
-    return statistics.median(ms), float(np.percentile(ms, 90)), statistics.fmean(ms)
+        return (float("nan"),) * 5
+    return (statistics.median(ms), float(np.percentile(ms, 90)), float(np.percentile(ms, 99)), max(ms),
+            statistics.fmean(ms))
 
 
-def timed_ticks(
-    cams: tuple[CameraModel, ...], markers: MarkerConfig, config: TrackerConfig, frames: list[list[Frame]], rounds: int
-) -> tuple[list[float], list[float], int]:
-    """Milliseconds of the windowed and of the whole-frame ticks (a tick is whole-frame when any
-    camera searched its whole frame) over ``rounds`` passes of a fresh tracker over ``frames``;
-    and the whole-frame passes of one round."""
-    windowed, whole, passes = [], [], 0
+@dataclass
+class Ticks:
+    """Milliseconds of the windowed ticks (both cameras measured windows only) and of all ticks
+    of a tracker's passes over the rendered ticks, and what the ticks of its first pass did: how
+    many camera-ticks searched regions, and the whole frame."""
+
+    windowed: list[float] = field(default_factory=list)
+    every: list[float] = field(default_factory=list)
+    regions: int = 0
+    whole: int = 0
+
+
+def timed_ticks(factories: Sequence[Callable[[], Tracker]], frames: list[list[Frame]], rounds: int) -> list[Ticks]:
+    """:class:`Ticks` of fresh trackers from each factory over ``frames``, ``rounds`` passes each,
+    the factories' passes interleaved (so that a changing load weighs on all alike)."""
+    out = [Ticks() for _ in factories]
     for r in range(rounds):
-        t = Tracker(cams, markers, config)
-        for k, pair in enumerate(frames):
-            t0 = CLOCK[0]()
-            t.process(pair)
-            ms = (CLOCK[0]() - t0) * 1e3
-            full = [c.full_frame for c in t.last]
-            passes += sum(full) if r == 0 else 0
-            if k >= 2:  # the first ticks always search whole frames (no velocities yet)
-                (whole if any(full) else windowed).append(ms)
-    return windowed, whole, passes
+        for make, ticks in zip(factories, out, strict=True):
+            t = make()
+            for k, pair in enumerate(frames):
+                t0 = CLOCK[0]()
+                t.process(pair)
+                ms = (CLOCK[0]() - t0) * 1e3
+                regions = [getattr(c, "regions", 0) > 0 and not c.full_frame for c in t.last]
+                if r == 0 and k >= 2:
+                    ticks.regions += sum(regions)
+                    ticks.whole += sum(c.full_frame for c in t.last)
+                if k >= 2:  # the first tick searches whole frames (nothing tracked yet)
+                    ticks.every.append(ms)
+                    if not any(c.full_frame for c in t.last) and not any(regions):
+                        ticks.windowed.append(ms)
+            if hasattr(t, "close"):
+                t.close()
+    return out
 
 
-def speed_table(repeat: int, ticks: int, rounds: int) -> None:
-    print(f"{'rig':<9} {'robots':>6} {'stage':<22} {'median':>8} {'p90':>8} {'mean':>8} {'x naive':>8}  (ms)")
+def baseline_tracker(tree: str) -> tuple[Callable[..., Tracker], type, Callable[[int], MarkerConfig]]:
+    """``Tracker``, ``TrackerConfig`` and ``default_markers`` of another source tree (e.g. a
+    ``git worktree`` of an older commit), imported beside this tree's own modules."""
+    packages = ("vision", "calibration")
+    mine = {k: m for k, m in sys.modules.items() if k.split(".")[0] in packages}
+    for k in mine:
+        del sys.modules[k]
+    sys.path.insert(0, str(Path(tree).resolve()))
+    try:
+        tracker = importlib.import_module("vision.tracker")
+        markers = importlib.import_module("vision.markers")
+    finally:
+        sys.path.pop(0)
+        for k in [k for k in sys.modules if k.split(".")[0] in packages]:
+            del sys.modules[k]
+        sys.modules.update(mine)
+    return tracker.Tracker, tracker.TrackerConfig, markers.default_markers
+
+
+def speed_table(repeat: int, ticks: int, rounds: int, threads: bool, baseline: tuple | None = None) -> None:
+    print(f"{'rig':<9} {'robots':>6} {'stage':<22} {'median':>8} {'p90':>8} {'p99':>8} {'max':>8} {'mean':>8} "
+          f"{'x naive':>8}  (ms)")
     rigs = (("1024x768", CAMS, (1.6, 1.0)), ("1280x720", wide_rig(), WIDE_TABLE_M))
     for (rig, cams, arena), n in itertools.product(rigs, (7, 30)):
         markers = default_markers(n)
@@ -140,11 +188,10 @@ def speed_table(repeat: int, ticks: int, rounds: int) -> None:
         vis = truth.visible
         targets = np.concatenate([truth.body_px[vis], truth.heading_px[vis]])
         targets = targets + rng.normal(0, 2.0, targets.shape)
-        def row(name: str, ms: tuple[float, float, float], note: str = "") -> None:
-            med, p90, mean = ms
-            print(f"{rig:<9} {n:>6} {name:<22} {med:8.3f} {p90:8.3f} {mean:8.3f} {med / base:8.3f}  {note}")
+        def row(name: str, ms: tuple[float, ...], note: str = "") -> None:
+            print(f"{rig:<9} {n:>6} {name:<22} " + " ".join(f"{x:8.3f}" for x in ms) + f" {ms[0] / base:8.3f}  {note}")
 
-        def each(fn: Callable[[], object]) -> tuple[float, float, float]:
+        def each(fn: Callable[[], object]) -> tuple[float, ...]:
             out = []
             for _ in range(repeat):
                 t0 = CLOCK[0]()
@@ -163,13 +210,28 @@ def speed_table(repeat: int, ticks: int, rounds: int) -> None:
         search = tracker.config.search_downscale
         row("re-acquisition search", each(lambda: [search_candidates(f.image, table, full_cfg, search) for f in frames[1]]),
             "(2 cameras)")
-        windowed, whole, passes = timed_ticks(cams, markers, TrackerConfig(full_frame_every=10), frames, rounds)
-        row("tick windowed", percentiles(windowed), "(2 cameras; ticks with windows only)")
-        row("tick whole-frame", percentiles(whole),
-            f"(2 cameras; periodic or fallback; {passes} whole-frame passes of {2 * len(frames)} frames)")
-        row("tick average", percentiles(windowed + whole), "(what a loop pays per tick)")
-        _, every, _ = timed_ticks(cams, markers, TrackerConfig(full_frame_every=1), frames, rounds)
-        row("tick full every tick", percentiles(every), "(2 cameras; full_frame_every=1)")
+        configs = [TrackerConfig(), TrackerConfig(full_frame_every=10), TrackerConfig(full_frame_every=1)]
+        configs += [TrackerConfig(threads=True)] if threads else []
+        factories: list[Callable[[], Tracker]] = [functools.partial(Tracker, cams, markers, c) for c in configs]
+        if baseline is not None:
+            make, make_config, make_markers = baseline
+            factories.append(functools.partial(make, cams, make_markers(n), make_config()))
+        runs = timed_ticks(factories, frames, rounds)
+        new, old, full = runs[:3]
+        frames_n = 2 * (len(frames) - 2)
+        row("tick windowed", percentiles(new.windowed), "(2 cameras; windows and search only)")
+        row("tick all", percentiles(new.every),
+            f"(2 cameras; every tick; of {frames_n} frames {new.regions} with regions, {new.whole} whole)")
+        row("tick full every 10", percentiles(old.every), f"(2 cameras; every tick; {old.whole} whole frames)")
+        row("tick full every tick", percentiles(full.every), "(2 cameras; full_frame_every=1)")
+        if threads:
+            row("tick all, threads", percentiles(runs[3].every), "(2 cameras; the second in a worker thread)")
+        if baseline is not None:
+            b = runs[-1]
+            ratio = statistics.median(new.windowed) / statistics.median(b.windowed)
+            row("baseline windowed", percentiles(b.windowed),
+                f"(the baseline tree; this tree's median is {ratio:.3f} of it)")
+            row("baseline all", percentiles(b.every), f"(the baseline tree, its defaults; {b.whole} whole frames)")
 
 
 def memory_run(n_ticks: int, n_robots: int) -> None:
@@ -238,13 +300,16 @@ def main() -> None:
     parser.add_argument("--soak", type=int, default=0, metavar="N", help="also render and track N ticks, counting swaps")
     parser.add_argument("--robots", type=int, default=30, help="robots of the memory run and the soak (default: 30)")
     parser.add_argument("--no-speed", action="store_true", help="skip the speed table (long runs only)")
-    parser.add_argument("--cpu", action="store_true", help="time the speed table in thread CPU time, not wall time")
+    parser.add_argument("--cpu", action="store_true", help="time the speed table in process CPU time, not wall time")
+    parser.add_argument("--threads", action="store_true", help="also time the ticks with a worker thread per camera")
+    parser.add_argument("--baseline", metavar="TREE", help="also time the ticks of the tracker of another source tree")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     if args.cpu:
-        CLOCK[0] = time.thread_time
+        CLOCK[0] = time.process_time
     if not args.no_speed:
-        speed_table(args.repeat, args.ticks, args.rounds)
+        speed_table(args.repeat, args.ticks, args.rounds, args.threads,
+                    baseline_tracker(args.baseline) if args.baseline else None)
     if args.memory_ticks:
         memory_run(args.memory_ticks, args.robots)
     if args.soak:
