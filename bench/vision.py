@@ -207,7 +207,7 @@ def speed_table(repeat: int, ticks: int, rounds: int, threads: bool, baseline: t
         row("detect windows", each(lambda: detect(image, table, win_cfg, targets=targets)))
         # Re-acquisition every tick: the coarse search of both cameras' frames for blobs that
         # nothing tracked explains (part of every windowed tick).
-        search = tracker.config.search_downscale
+        search = tracker.search_step
         row("re-acquisition search", each(lambda: [search_candidates(f.image, table, full_cfg, search) for f in frames[1]]),
             "(2 cameras)")
         configs = [TrackerConfig(), TrackerConfig(full_frame_every=10), TrackerConfig(full_frame_every=1)]

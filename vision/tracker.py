@@ -8,8 +8,8 @@ fuse the cameras (:mod:`vision.fusion`) and update the tracks (:mod:`vision.trac
 Detection runs on the whole frame (at full resolution, so that a marker's two discs stay apart
 down to a 1 px gap) while nothing is tracked. After that a tick examines only patches around the
 predicted disc positions of the tracked robots, plus a cheap search of one pixel in every
-``search_downscale`` x ``search_downscale`` block (:func:`vision.detect.search_candidates`) for
-marker-coloured blobs that nothing explains: not near a blob the windows measured, nor where
+``search_step`` x ``search_step`` block (about a third of a body disc across;
+:func:`vision.detect.search_candidates`) for marker-coloured blobs that nothing explains: not near a blob the windows measured, nor where
 the camera last found clutter (blobs in no marker: a cup, a loose disc). Each unexplained blob,
 and each robot the camera saw at the previous tick that its windows missed, gets a region of
 the frame searched at full resolution as the whole frame would be (the marker around the blob;
@@ -80,7 +80,9 @@ class TrackerConfig:
     window_margin_px:
         Extra room (pixels) around a predicted disc in the windowed detection.
     search_downscale:
-        Sampling step (pixels) of the per-tick search for unexplained blobs (integer >= 1).
+        Sampling step (pixels) of the per-tick search for unexplained blobs (integer >= 1); None
+        (the default) takes the step nearest a third of the smallest body disc the cameras see,
+        about three samples across it (7 px at 0.78 px/mm, 4 px at 0.45 px/mm).
     white_balance_every:
         Re-estimate each camera's white balance every this many ticks, from the tops of the robots
         it found (neutral by the marker convention; from the frame's most neutral pixels at the
@@ -99,7 +101,7 @@ class TrackerConfig:
     full_frame_every: int | None = None
     clutter_every: int = 10
     window_margin_px: float = 12.0
-    search_downscale: int = 4
+    search_downscale: int | None = None
     white_balance_every: int = 10
     threads: bool = False
     detect: DetectConfig = field(default_factory=DetectConfig)
@@ -111,9 +113,11 @@ class TrackerConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise VisionError(f"tracker config: {name} must be positive, got {value!r}")
-        if not isinstance(self.search_downscale, int) or self.search_downscale < 1:
+        if self.search_downscale is not None and (
+            not isinstance(self.search_downscale, int) or self.search_downscale < 1
+        ):
             raise VisionError(
-                f"tracker config: search_downscale must be an integer >= 1, got {self.search_downscale!r}"
+                f"tracker config: search_downscale must be an integer >= 1 or None, got {self.search_downscale!r}"
             )
         if not isinstance(self.white_balance_every, int) or self.white_balance_every < 1:
             raise VisionError(
@@ -148,9 +152,9 @@ class CameraTick:
     regions: int = 0
 
 
-def _body_px(cameras: Sequence[CameraModel], markers: MarkerConfig) -> float:
-    """Largest diameter (pixels) of a body disc anywhere on the cameras' images."""
-    finest = np.inf
+def _body_px(cameras: Sequence[CameraModel], markers: MarkerConfig) -> tuple[float, float]:
+    """Smallest and largest diameters (pixels) of a body disc anywhere on the cameras' images."""
+    finest, coarsest = np.inf, 0.0
     for cam in cameras:
         w, h = cam.image_size
         u, v = np.meshgrid(np.linspace(0, w - 1, 9), np.linspace(0, h - 1, 7))
@@ -158,10 +162,10 @@ def _body_px(cameras: Sequence[CameraModel], markers: MarkerConfig) -> float:
         fp = cam.pixel_footprint(plane)
         fp = fp[np.isfinite(fp)]
         if fp.size:
-            finest = min(finest, float(fp.min()))
+            finest, coarsest = min(finest, float(fp.min())), max(coarsest, float(fp.max()))
     if not np.isfinite(finest):
         raise VisionError("tracker: the cameras do not see the marker plane")
-    return markers.body_diameter_m / finest
+    return markers.body_diameter_m / coarsest, markers.body_diameter_m / finest
 
 
 def _far_from(points: np.ndarray, known: np.ndarray, radius: float) -> np.ndarray:
@@ -205,6 +209,8 @@ class Tracker:
     ----------
     find_config, window_config:
         The detection settings of the whole-frame and of the windowed passes.
+    search_step:
+        Sampling step (pixels) of the per-tick search (``config.search_downscale`` resolved).
     last:
         What each camera contributed to the last tick (:class:`CameraTick`).
     """
@@ -223,7 +229,8 @@ class Tracker:
         self.names = tuple(c.name or f"cam{i}" for i, c in enumerate(self.cameras))
         self.markers = markers
         cfg = config if config is not None else TrackerConfig()
-        body_px = _body_px(self.cameras, markers)
+        smallest_px, body_px = _body_px(self.cameras, markers)
+        self.search_step = cfg.search_downscale or max(round(smallest_px / 3), 1)
         # One patch size for every disc: a second, smaller mosaic for the heading discs costs
         # more in fixed overhead than its fewer pixels save (measured with bench/vision.py).
         self.find_config = replace(cfg.detect, patch_px=_patch(body_px, 4.0), downscale=1)
@@ -231,10 +238,10 @@ class Tracker:
         # blob of a marker's two discs merged lies between their centres.
         self._px_per_m = body_px / markers.body_diameter_m  # the finest scale of the cameras
         offset_px = markers.heading_offset_m * self._px_per_m
-        self._explained_px = max(0.75 * offset_px, 2.0 * cfg.search_downscale)
+        self._explained_px = max(0.75 * offset_px, 2.0 * self.search_step)
         # Half-side (pixels) of a region that holds the whole marker of a disc within it, with
         # room for the coarse search's imprecise centres.
-        self._marker_half_px = offset_px + body_px / 2 + 2.0 * cfg.search_downscale
+        self._marker_half_px = offset_px + body_px / 2 + 2.0 * self.search_step
         self.window_config = replace(cfg.detect, patch_px=_patch(body_px, cfg.window_margin_px))
         # The top is sampled half-way between the body disc's edge and the robot's rim, in units
         # of the distance between the disc centres.
@@ -422,7 +429,7 @@ class Tracker:
         """
         plane = self.planes[c]
         image = frame.image
-        search = search_candidates(image, self.table, self.find_config, self.config.search_downscale, gains)
+        search = search_candidates(image, self.table, self.find_config, self.search_step, gains)
         if not full:
             fresh = self._tick - self._clutter_tick[c] < self.config.clutter_every
             self._clutter[c], self._clutter_tick[c] = self._clutter[c][fresh], self._clutter_tick[c][fresh]
