@@ -78,7 +78,9 @@ class TrackerConfig:
         A blob of the coarse search that the camera's last look at full resolution found in no
         marker (a cup, a loose disc: "clutter") is looked at again after this many ticks.
     window_margin_px:
-        Extra room (pixels) around a predicted disc in the windowed detection.
+        Extra room (pixels) around a predicted disc in the windowed detection: a disc predicted
+        further off than that is found in the robot's motion gate at the same tick (a region),
+        at that region's cost.
     search_downscale:
         Sampling step (pixels) of the per-tick search for unexplained blobs (integer >= 1); None
         (the default) takes the step nearest a third of the smallest body disc the cameras see,
@@ -100,7 +102,7 @@ class TrackerConfig:
     centroid_error_px: float = 0.05
     full_frame_every: int | None = None
     clutter_every: int = 10
-    window_margin_px: float = 12.0
+    window_margin_px: float = 10.0
     search_downscale: int | None = None
     white_balance_every: int = 10
     threads: bool = False
