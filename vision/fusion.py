@@ -49,8 +49,11 @@ class Fused:
     @property
     def median_disagreement_m(self) -> float:
         """Median disagreement (m) over the robots seen by two cameras; NaN when there is none."""
-        d = self.disagreement_m[~np.isnan(self.disagreement_m)]
-        return float(np.median(d)) if d.size else float("nan")
+        d = np.sort(self.disagreement_m[~np.isnan(self.disagreement_m)])
+        if d.size == 0:
+            return float("nan")
+        half = d.size // 2  # the median of np.median, without its overhead on a few dozen values
+        return float(d[half]) if d.size % 2 else float((d[half - 1] + d[half]) / 2)
 
     @property
     def n_both(self) -> int:

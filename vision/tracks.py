@@ -4,10 +4,11 @@ constant-velocity prediction, coasting and loss.
 Every robot of the marker configuration has one track, indexed by its row in the configuration.
 A marker measured by a camera carries the identity of its colour pair; it may update only the
 track of that identity, and only if it lies within the track's motion gate around its
-constant-velocity prediction. Each camera's markers are assigned to the tracks one-to-one
-(:func:`scipy.optimize.linear_sum_assignment` on the gated, identity-restricted squared distances),
-so two markers of the same colour pair (a robot and a look-alike) never both update a track and
-the nearer one wins; a marker of one robot can never update another robot's track, so neighbours
+constant-velocity prediction. Each camera's markers are assigned to the tracks one-to-one: since
+a marker may go only to the one track of its identity, the optimal assignment of the gated
+squared distances is, for each track, the cheapest of its markers within the gate; so two
+markers of the same colour pair (a robot and a look-alike) never both update a track and the
+nearer one wins; a marker of one robot can never update another robot's track, so neighbours
 cannot swap identities. A track not seen at a tick coasts on its prediction (its ``age`` grows, its
 expected error grows) and is reported lost once it has not been seen for ``lost_after_s``; it is
 never frozen silently at its last pose. A robot that reappears (or was never seen) is (re)born at
@@ -22,7 +23,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from vision.errors import VisionError
 from vision.fusion import Fused, fuse
@@ -144,6 +144,8 @@ class TrackTable:
             raise VisionError("tracking: robot ids must be distinct")
         self.config = config if config is not None else TrackingConfig()
         self.ids = ids
+        self._id_order = np.argsort(ids, kind="stable")
+        self._sorted_ids = ids[self._id_order]
         n = ids.size
         self.alive = np.zeros(n, dtype=bool)
         self.ever = np.zeros(n, dtype=bool)
@@ -168,23 +170,33 @@ class TrackTable:
         return self.config.gate_m + self.config.max_speed_mps * age
 
     def _assign(self, meas: Measurements, t: float, pred: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Assign one camera's markers to tracks; returns ``(rows, cols)`` of the accepted pairs."""
+        """Assign one camera's markers to tracks; returns ``(rows, cols)`` of the accepted pairs.
+
+        A marker's only candidate is the track of its identity: within the gate around that
+        track's prediction, its cost is the squared distance over the squared gate; a track being
+        (re)born takes the most accurate marker of its colour pair. Each track takes its cheapest
+        candidate (the first of equals), which is the optimal one-to-one assignment.
+        """
         m = meas.ids.size
         n = self.ids.size
         if m == 0 or n == 0:
             return np.empty(0, np.int64), np.empty(0, np.int64)
-        same = self.ids[:, None] == meas.ids[None, :]
-        d2 = np.square(pred[:, None, :] - meas.xy[None, :, :]).sum(axis=2)
-        gate = self.gate_radius(t)[:, None]
-        gated = same & (d2 <= gate**2) & self.alive[:, None]
-        newborn = same & ~self.alive[:, None]
-        cost = np.full((n, m), _BIG)
-        cost[gated] = (d2 / gate**2)[gated]
-        # A track being (re)born takes the most accurate marker of its colour pair.
-        cost[newborn] = np.broadcast_to(1.0 + meas.error_m[None, :], (n, m))[newborn]
-        rows, cols = linear_sum_assignment(cost)
-        keep = cost[rows, cols] < _BIG
-        return rows[keep], cols[keep]
+        pos = np.minimum(np.searchsorted(self._sorted_ids, meas.ids), n - 1)
+        row = self._id_order[pos]
+        known = self.ids[row] == meas.ids
+        d2 = np.square(pred[row] - meas.xy).sum(axis=1)
+        gate2 = np.square(self.gate_radius(t)[row])
+        alive = self.alive[row]
+        take = known & (~alive | (d2 <= gate2))
+        cost = np.where(alive, d2 / gate2, 1.0 + meas.error_m)
+        cand = np.flatnonzero(take)
+        if cand.size == 0:
+            return np.empty(0, np.int64), np.empty(0, np.int64)
+        order = cand[np.lexsort((cand, cost[cand], row[cand]))]  # by track, then cost, then marker
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = row[order[1:]] != row[order[:-1]]
+        cols = order[first]
+        return row[cols], cols
 
     def step(self, t: float, per_camera: Sequence[Measurements]) -> TrackUpdate:
         """Update the tracks with the cameras' markers of one tick.
