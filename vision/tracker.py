@@ -90,9 +90,10 @@ class TrackerConfig:
         it found (neutral by the marker convention; from the frame's most neutral pixels at the
         first frame, or with fewer than four robots in view): the colours are judged after it.
     threads:
-        Run each camera after the first in a worker thread of its own (OpenCV releases the GIL):
-        a shorter tick on a machine with a free core, at some more CPU time; the tracker's
-        :meth:`Tracker.close` (or ``with``) ends the threads.
+        Run each camera after the first in a worker thread of its own: OpenCV releases the GIL,
+        but the many small numpy steps of a camera's tick hold it, so the tick is shorter only
+        where OpenCV's share dominates (``bench/vision.py --threads`` measures it; off by
+        default); the tracker's :meth:`Tracker.close` (or ``with``) ends the threads.
     detect, identify, tracking:
         Settings of the stages.
     """
