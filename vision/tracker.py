@@ -7,10 +7,11 @@ fuse the cameras (:mod:`vision.fusion`) and update the tracks (:mod:`vision.trac
 
 Detection runs on the whole frame (at full resolution, so that a marker's two discs stay apart
 down to a 1 px gap) while nothing is tracked. After that a tick examines only patches around the
-predicted disc positions of the tracked robots, plus a cheap search of one pixel in every
-``search_step`` x ``search_step`` block (about a third of a body disc across;
-:func:`vision.detect.search_candidates`) for marker-coloured blobs that nothing explains: not near a blob the windows measured, nor where
-the camera last found clutter (blobs in no marker: a cup, a loose disc). Each unexplained blob,
+predicted disc positions of the tracked robots (the disc plus ``window_margin_px`` on each side),
+plus a cheap search of one pixel in every ``search_step`` x ``search_step`` block (about a third
+of the smallest body disc across; :func:`vision.detect.search_candidates`) for marker-coloured
+blobs that nothing explains: not near a blob the windows measured, nor where the camera last
+found clutter (blobs in no marker: a cup, a loose disc). Each unexplained blob,
 and each robot the camera saw at the previous tick that its windows missed, gets a region of
 the frame searched at full resolution as the whole frame would be (the marker around the blob;
 the robot's motion gate), so a robot lost or new is found again at the first tick it is
