@@ -353,6 +353,18 @@ def test_worker_threads_give_the_same_poses_and_end_on_close(renderers: dict[int
         TrackerConfig(clutter_every=0)
 
 
+def test_search_step_follows_the_body_disc_in_pixels() -> None:
+    """The per-tick search samples about three pixels across the smallest body disc the cameras
+    see (7 px at the reference rig's 22 px discs, 4 px at the wide rig's 11-14 px); an explicit
+    step is kept."""
+    markers = default_markers(7)
+    assert Tracker(CAMS, markers).search_step == 7
+    assert Tracker(wide_rig(), markers).search_step == 4
+    assert Tracker(CAMS, markers, TrackerConfig(search_downscale=3)).search_step == 3
+    with pytest.raises(VisionError, match="search_downscale"):
+        TrackerConfig(search_downscale=0)
+
+
 def test_paced_stream_gives_the_same_poses(renderers: dict[int, Renderer]) -> None:
     r = renderers[7]
     worlds = list(itertools.islice(random_walk(r.markers.ids, rng=14), 3))
