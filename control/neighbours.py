@@ -13,6 +13,10 @@ expanded in chunks, so memory stays bounded. The ``k`` nearest are then picked b
 (:func:`numpy.minimum.at`), which needs no grouping, in the sorted index space, where both ends of
 a pair are close in memory.
 
+A fleet of a lab's size (up to ``_ALL_PAIRS_MAX`` robots) skips the grid: every pair is
+measured directly, with the same arithmetic, and the ``k`` nearest come from one stable sort of
+each row of the distance matrix; both paths give the same result.
+
 Distances are compared as ``squared_norm(p_i - p_j) < r * r``, the same expression the per-robot
 view uses (:func:`control.local_view.sense`), so both agree on every boundary case.
 """
@@ -32,6 +36,9 @@ from control.tasks import squared_norm
 _DENSE_CELLS_PER_POINT = 8
 #: Candidate pairs per chunk of the expansion (a chunk holds whole points, so it may exceed it).
 _CHUNK_PAIRS = 65536
+#: Up to this many robots, every pair is measured directly (a lab's fleet: the grid's few dozen
+#: array operations cost more than the ``N (N - 1) / 2`` distances); the result is the same.
+_ALL_PAIRS_MAX = 48
 
 
 @dataclass(frozen=True)
@@ -113,6 +120,25 @@ def _check(positions: np.ndarray, r: float) -> np.ndarray:
     return positions
 
 
+@np.errstate(under="ignore", over="ignore")  # a span too wide to square is an inf: no pair
+def _all_pairs(
+    positions: np.ndarray, r: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_grid_pairs` of a few robots by measuring every pair (identity order, ``a < b``).
+
+    ``d2`` is summed as in :func:`_grid_pairs`, coordinate by coordinate of ``p_b - p_a``, so both
+    give the same bits.
+    """
+    n, dim = positions.shape
+    a, b = np.triu_indices(n, 1)
+    delta = [positions[b, axis] - positions[a, axis] for axis in range(dim)]
+    d2 = delta[0] * delta[0]
+    for extra in delta[1:]:
+        d2 = d2 + extra * extra
+    keep = np.flatnonzero(d2 < r * r)
+    return np.arange(n, dtype=np.int64), a[keep].astype(np.int64), b[keep].astype(np.int64), d2[keep]
+
+
 @np.errstate(under="ignore")
 def _grid_pairs(
     positions: np.ndarray, r: float
@@ -190,7 +216,8 @@ def _grid_pairs(
 
 
 def pairs_within(positions: np.ndarray, r: float) -> RangePairs:
-    """Every unordered pair of robots strictly closer than ``r``, once, found on the grid.
+    """Every unordered pair of robots strictly closer than ``r``, once: found on the grid, or, for
+    up to ``_ALL_PAIRS_MAX`` robots, by measuring every pair (the same pairs and distances).
 
     Parameters
     ----------
@@ -203,7 +230,8 @@ def pairs_within(positions: np.ndarray, r: float) -> RangePairs:
     if positions.shape[0] == 0:
         empty = np.empty(0, dtype=np.int64)
         return RangePairs(float(r), empty, empty, empty, np.empty(0))
-    arrays = _grid_pairs(positions, r)
+    n = positions.shape[0]
+    arrays = _all_pairs(positions, r) if n <= _ALL_PAIRS_MAX else _grid_pairs(positions, r)
     for array in arrays:  # shared by the controller and the metrics: read-only
         array.flags.writeable = False
     return RangePairs(float(r), *arrays)
@@ -250,6 +278,8 @@ def nearest_within(positions: np.ndarray, r: float, k: int) -> Neighbours:
             np.full((0, k), -1, dtype=np.int64), np.full((0, k), np.inf), np.zeros(0, np.int64), pairs
         )
     order, a, b, d2 = pairs.order, pairs.a, pairs.b, pairs.squared_distances
+    if n <= _ALL_PAIRS_MAX:
+        return _nearest_of_few(pairs, k)
     # Work in the cell-sorted index space, where a pair's two ends are close in memory, with
     # the callers' ids only to break ties; each pair is seen from both ends (a, b) and (b, a).
     id_a, id_b = order[a], order[b]
@@ -282,3 +312,20 @@ def nearest_within(positions: np.ndarray, r: float, k: int) -> Neighbours:
         counts,
         pairs,
     )
+
+
+def _nearest_of_few(pairs: RangePairs, k: int) -> Neighbours:
+    """:func:`nearest_within` for the pairs of :func:`_all_pairs` (identity order): one stable
+    sort of each robot's row of the distance matrix (equal distances: lower index first)."""
+    n = len(pairs.order)
+    table = np.full((n, n), np.inf)
+    table[pairs.a, pairs.b] = pairs.squared_distances
+    table[pairs.b, pairs.a] = pairs.squared_distances
+    counts = np.isfinite(table).sum(axis=1).astype(np.int64)
+    width = min(k, n)
+    near = np.argsort(table, axis=1, kind="stable")[:, :width]
+    distances = np.full((n, k), np.inf)
+    distances[:, :width] = np.take_along_axis(table, near, axis=1)
+    indices = np.full((n, k), -1, dtype=np.int64)
+    indices[:, :width] = np.where(np.isfinite(distances[:, :width]), near, -1)
+    return Neighbours(indices, distances, counts, pairs)

@@ -128,8 +128,46 @@ def test_bad_inputs_raise_control_errors():
 
 
 def test_a_span_too_large_for_a_grid_is_an_error_not_garbage():
+    far = np.zeros((60, 2))  # more robots than are measured pair by pair: the grid's case
+    far[-1] = 1e300
     with pytest.raises(ControlError, match="too many cells"):
-        nearest_within(np.array([[0.0, 0.0], [1e300, 1e300]]), 0.3, 1)
+        nearest_within(far, 0.3, 1)
+
+
+def test_a_few_robots_any_distance_apart_are_measured_pair_by_pair():
+    nb = nearest_within(np.array([[0.0, 0.0], [1e300, 1e300], [0.1, 0.0]]), 0.3, 2)
+    np.testing.assert_array_equal(nb.indices, [[2, -1], [-1, -1], [0, -1]])
+    np.testing.assert_array_equal(nb.counts, [1, 0, 1])
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    n=st.integers(0, 48),
+    dim=st.sampled_from([2, 3]),
+    k=st.integers(0, 8),
+    r=st.floats(0.05, 1.0),
+    grid=st.sampled_from([0.0, 0.1]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_a_few_robots_pair_by_pair_equal_the_grid(n, dim, k, r, grid, seed):
+    """The direct path for a lab's fleet gives the grid's pairs and neighbours, bit for bit,
+    ties included (positions snapped to a 0.1 m grid make many equal distances)."""
+    rng = np.random.default_rng(seed)
+    positions = rng.uniform(0.0, 1.5, (n, dim))
+    if grid:
+        positions = np.round(positions / grid) * grid
+    few = nearest_within(positions, r, k)
+    saved = neighbours._ALL_PAIRS_MAX
+    neighbours._ALL_PAIRS_MAX = -1
+    try:
+        on_grid = nearest_within(positions, r, k)
+    finally:
+        neighbours._ALL_PAIRS_MAX = saved
+    np.testing.assert_array_equal(few.indices, on_grid.indices)
+    np.testing.assert_array_equal(few.squared_distances, on_grid.squared_distances)
+    np.testing.assert_array_equal(few.counts, on_grid.counts)
+    for a, b in zip(few.pairs.edges(), on_grid.pairs.edges(), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_a_dense_cluster_is_handled_in_bounded_chunks():
