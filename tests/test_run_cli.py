@@ -8,6 +8,7 @@ when it fails.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -190,10 +191,67 @@ def test_a_lab_run_on_ports_drives_the_robots_and_ends_with_every_robot_stopped(
     assert sent and all(m["sent"] for m in sent)
 
 
+def _guardian_of(controller: int) -> int | None:
+    """Pid of the running ``robots.guardian`` that guards ``controller``, None when there is none."""
+    for entry in Path("/proc").iterdir():
+        try:
+            cmdline = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"robots.guardian" in cmdline and cmdline[cmdline.index(b"--controller") + 1] == str(controller).encode():
+            return int(entry.name)
+    return None
+
+
+def _holders(pid: int, fd_flag: str) -> str:
+    """Which processes hold the pipe behind ``pid``'s descriptor given as ``--<fd_flag>``."""
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        fd = cmdline[cmdline.index(f"--{fd_flag}".encode()) + 1].decode()
+        pipe = os.readlink(f"/proc/{pid}/fd/{fd}")
+    except (OSError, ValueError):
+        return "(guardian gone)"
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            for link in (entry / "fd").iterdir():
+                if os.readlink(link) == pipe and int(entry.name) != pid:
+                    name = (entry / "cmdline").read_bytes().replace(b"\0", b" ")[:80].decode(errors="replace")
+                    found.append(f"pid {entry.name} fd {link.name} ({name})")
+        except OSError:
+            continue
+    return f"{pipe} also held by: " + ("; ".join(found) or "nobody")
+
+
+def _after_kill(robots, killed: float, guardian: int | None, stderr: Path) -> str:  # noqa: ANN001
+    """What happened after the kill, for a failure message: each robot's lines, the guardian."""
+    lines = []
+    for emulator in robots:
+        got = [f"{r.t - killed:+.3f} {r.raw!r}" for r in emulator.received if r.t >= killed - 0.3]
+        lines.append(f"  {emulator.path} from -0.3 s: {', '.join(got) or 'nothing'} (error {emulator.error!r})")
+    state = "gone"
+    if guardian is not None:
+        try:
+            stat = Path(f"/proc/{guardian}/stat").read_text().rpartition(")")[2].split()
+            wchan = Path(f"/proc/{guardian}/wchan").read_text()
+            state = f"state {stat[0]}, wchan {wchan}; heartbeat {_holders(guardian, 'heartbeat-fd')}"
+        except OSError:
+            pass
+    text = stderr.read_text(errors="replace").strip().splitlines()
+    return "\n".join([
+        "after the kill:", *lines, f"  guardian pid {guardian}: {state}",
+        "  stderr of the run and its guardian (last 15 lines):", *[f"    {t}" for t in text[-15:]],
+    ])
+
+
 @pytest.mark.slow
 def test_a_killed_lab_run_leaves_no_robot_moving(tmp_path: Path, spawn) -> None:  # noqa: ANN001
-    """SIGKILL of ``flocklab run`` (nothing of it runs any more): its guardian stops every robot."""
-    import os
+    """SIGKILL of ``flocklab run`` (nothing of it runs any more): its guardian stops every robot.
+
+    Every robot's last command is ``D,0,0`` once the guardian has ended, and the guardian says it
+    acted on end of file (at once) with every stop confirmed. A failure says what each robot
+    received around the kill, whether the guardian still runs (and who else holds its heartbeat
+    pipe) and what it printed."""
     import signal
     import sys
     import time
@@ -211,15 +269,36 @@ def test_a_killed_lab_run_leaves_no_robot_moving(tmp_path: Path, spawn) -> None:
             "[link]\nreply_timeout = 0.5\nwatchdog_timeout = 5.0",  # the driver's own watchdog dies too
         ])
         (tmp_path / "lab.toml").write_text(text)
-        run = spawn([sys.executable, "-m", "flocklab", "run", str(tmp_path / "lab.toml"), "--no-record"])
+        stderr = tmp_path / "stderr.txt"  # a file: the guardian inherits it, and it never fills up
+        with stderr.open("w") as err:
+            run = spawn([sys.executable, "-m", "flocklab", "run", str(tmp_path / "lab.toml"), "--no-record"],
+                        stderr=err)
         moving = robots[0].wait_for(lambda r: r.letter == "D" and r.args != (0, 0), timeout=120)
-        assert moving is not None, run.stderr.read() if run.poll() is not None else "no robot was driven"
-        os.kill(run.pid, signal.SIGKILL)
+        if moving is None:
+            ended = "still runs" if run.poll() is None else f"ended with exit code {run.returncode}"
+            got = [r.raw for r in robots[0].received]
+            pytest.fail(f"robot 1 was never driven in 120 s (the run {ended}); it received {len(got)} lines, "
+                        f"the last {got[-3:]}; stderr: {stderr.read_text()[-2000:]!r}")
+        guardian = _guardian_of(run.pid)
+        assert guardian is not None, f"the run has no guardian: {stderr.read_text()}"
+        # Marks and clock before the kill: the guardian's D,0,0 can reach a robot (~5 ms after the
+        # kill) before this thread, preempted on a loaded machine, reads the clock after os.kill.
+        marks = [emulator.mark() for emulator in robots]
         killed = time.monotonic()
+        os.kill(run.pid, signal.SIGKILL)
         run.wait(timeout=30)
-        for emulator in robots:
-            stop = emulator.wait_for(lambda r: r.letter == "D" and r.args == (0, 0) and r.t >= killed, timeout=10)
-            assert stop is not None, f"{emulator.path} was never stopped after the kill"
+        for emulator, mark in zip(robots, marks, strict=True):
+            stop = emulator.wait_for(lambda r: r.letter == "D" and r.args == (0, 0), timeout=10, since=mark)
+            assert stop is not None, f"{emulator.path} was never stopped\n" + _after_kill(robots, killed, guardian, stderr)
             assert stop.t - killed < 2.0, (emulator.path, stop.t - killed)  # 0.5 s idle; margin for load
-            time.sleep(0.3)
-            assert [r.args for r in emulator.received if r.letter == "D"][-1] == (0, 0)
+        deadline = time.monotonic() + 10
+        while _guardian_of(run.pid) is not None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert _guardian_of(run.pid) is None, "the guardian did not end\n" + _after_kill(robots, killed, guardian, stderr)
+        time.sleep(0.3)  # the robots have handled every line written to them
+        for emulator in robots:
+            last = [r.args for r in emulator.received if r.letter == "D"][-1]
+            assert last == (0, 0), f"{emulator.path} moved again\n" + _after_kill(robots, killed, guardian, stderr)
+        report = stderr.read_text()
+        assert "exited or was killed" in report and "confirmed by 3 of 3" in report, _after_kill(
+            robots, killed, guardian, stderr)
