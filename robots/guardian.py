@@ -25,7 +25,8 @@ The guardian writes to a port only when the controller cannot: after end of file
 silence the guardian freezes it first (SIGSTOP, unless it is already stopped) and waits until the
 kernel reports it stopped. A controller the guardian froze itself is continued (SIGCONT) once the
 robots are stopped; its next heartbeat then fails (the pipe is closed), and a fleet that lost its
-guardian refuses further commands. A controller stopped by somebody else stays stopped.
+guardian refuses further commands (what it had under way still goes out: see the known window in
+``docs/safety.md``). A controller stopped by somebody else stays stopped.
 
 Run as ``python -m robots.guardian``; the options are internal (written by :meth:`Guardian.start`).
 """
