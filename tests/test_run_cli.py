@@ -198,8 +198,9 @@ def _guardian_of(controller: int) -> int | None:
             cmdline = (entry / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"robots.guardian" in cmdline and cmdline[cmdline.index(b"--controller") + 1] == str(controller).encode():
-            return int(entry.name)
+        if b"robots.guardian" in cmdline and b"--controller" in cmdline:
+            if cmdline[cmdline.index(b"--controller") + 1] == str(controller).encode():
+                return int(entry.name)
     return None
 
 
@@ -287,18 +288,20 @@ def test_a_killed_lab_run_leaves_no_robot_moving(tmp_path: Path, spawn) -> None:
         killed = time.monotonic()
         os.kill(run.pid, signal.SIGKILL)
         run.wait(timeout=30)
+        def why() -> str:
+            return _after_kill(robots, killed, guardian, stderr)
+
         for emulator, mark in zip(robots, marks, strict=True):
             stop = emulator.wait_for(lambda r: r.letter == "D" and r.args == (0, 0), timeout=10, since=mark)
-            assert stop is not None, f"{emulator.path} was never stopped\n" + _after_kill(robots, killed, guardian, stderr)
+            assert stop is not None, f"{emulator.path} was never stopped\n{why()}"
             assert stop.t - killed < 2.0, (emulator.path, stop.t - killed)  # 0.5 s idle; margin for load
         deadline = time.monotonic() + 10
         while _guardian_of(run.pid) is not None and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert _guardian_of(run.pid) is None, "the guardian did not end\n" + _after_kill(robots, killed, guardian, stderr)
+        assert _guardian_of(run.pid) is None, f"the guardian did not end\n{why()}"
         time.sleep(0.3)  # the robots have handled every line written to them
         for emulator in robots:
             last = [r.args for r in emulator.received if r.letter == "D"][-1]
-            assert last == (0, 0), f"{emulator.path} moved again\n" + _after_kill(robots, killed, guardian, stderr)
+            assert last == (0, 0), f"{emulator.path} moved again\n{why()}"
         report = stderr.read_text()
-        assert "exited or was killed" in report and "confirmed by 3 of 3" in report, _after_kill(
-            robots, killed, guardian, stderr)
+        assert "exited or was killed" in report and "confirmed by 3 of 3" in report, why()
