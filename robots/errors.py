@@ -10,6 +10,7 @@ Hierarchy::
     +-- RobotTimeout         no (valid) reply in time
     +-- PortError            missing, busy or vanished port (``.port``)
     +-- NotAKhepera          the port answers, but not like a Khepera II
+    +-- Unguarded            a moving command refused: the guardian has gone
     +-- RobotConfigError     a configuration field out of range (also a ``ValueError``)
     +-- EmulatorError        the pseudo-terminal emulator could not do what was asked
 """
@@ -24,6 +25,7 @@ __all__ = [
     "RobotConfigError",
     "RobotError",
     "RobotTimeout",
+    "Unguarded",
 ]
 
 
@@ -59,6 +61,11 @@ class PortError(RobotError):
 
 class NotAKhepera(RobotError):
     """Something answers on the port, but not the Khepera II protocol."""
+
+
+class Unguarded(RobotError):
+    """A command that could move the robot was refused: the guardian that stops the robots when
+    the controller freezes or dies has gone (:mod:`robots.write_gate`)."""
 
 
 class RobotConfigError(RobotError, ValueError):

@@ -421,8 +421,9 @@ class Fleet:
 
         The guardian inherits the robots' open ports; this process beats its heartbeat from a
         thread and on every command tick (see :mod:`robots.guardian`). Once the guardian has
-        acted (or ended), :meth:`send` refuses further commands. Returns the running guardian
-        when there is one already.
+        acted (or ended), :meth:`send` refuses further commands and each robot's link refuses
+        any write that could move the robot (:mod:`robots.write_gate`). Returns the running
+        guardian when there is one already.
 
         Raises
         ------
@@ -447,6 +448,8 @@ class Fleet:
             ports, config, terminator=serial.terminator, baudrate=serial.baudrate,
             bits_per_byte=serial.bits_per_byte,
         )
+        for k, robot in enumerate(self.robots):
+            robot.guard(self.guardian.gate, k)
         return self.guardian
 
     def __len__(self) -> int:

@@ -16,17 +16,20 @@ every fleet command tick. The guardian acts when
   (the kernel closes the pipe of a killed process at once);
 - nothing arrived for ``silence`` seconds: the controller is frozen.
 
-It then sends a bare terminator (ending any partial line) and ``D,0,0`` to every robot, waits for
-the ``d`` replies (retrying), prints one line to stderr, closes the heartbeat pipe and ends.
+It then sends a bare terminator (ending any partial line) and ``D,0,0`` to every robot and counts
+a robot stopped once it has answered ``d`` and then reads its wheel speeds (``E``) as ``0,0``
+within ``settle`` (a late ``d`` to the controller's last command cannot pass for a confirmation);
+otherwise it sends the stop again. It prints one line to stderr, closes the heartbeat pipe and ends.
 
 Never two writers on a live line
 --------------------------------
 The guardian writes to a port only when the controller cannot: after end of file it is dead; on
 silence the guardian freezes it first (SIGSTOP, unless it is already stopped) and waits until the
 kernel reports it stopped. A controller the guardian froze itself is continued (SIGCONT) once the
-robots are stopped; its next heartbeat then fails (the pipe is closed), and a fleet that lost its
-guardian refuses further commands (what it had under way still goes out: see the known window in
-``docs/safety.md``). A controller stopped by somebody else stays stopped.
+robots are stopped; its next heartbeat then fails (the pipe is closed), its links refuse every
+write that could move a robot, and its fleet refuses further commands. A write the freeze caught
+after its check is on the shared board (:mod:`robots.write_gate`): the guardian waits until it
+went out and stops that robot again. A controller stopped by somebody else stays stopped.
 
 Run as ``python -m robots.guardian``; the options are internal (written by :meth:`Guardian.start`).
 """
@@ -34,6 +37,7 @@ Run as ``python -m robots.guardian``; the options are internal (written by :meth
 from __future__ import annotations
 
 import argparse
+import mmap
 import os
 import select
 import signal
@@ -47,7 +51,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from robots import protocol
-from robots.errors import RobotConfigError, RobotError
+from robots.errors import ProtocolError, RobotConfigError, RobotError
+from robots.write_gate import WriteGate, new_board
 
 __all__ = ["Guardian", "GuardianConfig", "main"]
 
@@ -69,9 +74,12 @@ class GuardianConfig:
         Heartbeat silence after which the controller counts as frozen (several periods: a loaded
         machine delays a thread by tens of milliseconds).
     reply_timeout:
-        How long one ``D,0,0`` attempt waits for the ``d`` replies, on top of the wire time.
+        How long the guardian waits for each reply (``d``, ``e``), on top of the wire time.
     attempts:
         ``D,0,0`` attempts per robot.
+    settle:
+        How long after its ``d`` a robot may take to read its wheel speeds (``E``) as ``0,0``
+        (it decelerates) before the stop is sent again.
     start_timeout:
         How long :meth:`Guardian.start` waits for the guardian process to be ready.
     """
@@ -80,10 +88,11 @@ class GuardianConfig:
     silence: float = 0.25
     reply_timeout: float = 0.1
     attempts: int = 3
+    settle: float = 0.5
     start_timeout: float = 20.0
 
     def __post_init__(self) -> None:
-        for name in ("heartbeat_period", "silence", "reply_timeout", "start_timeout"):
+        for name in ("heartbeat_period", "silence", "reply_timeout", "settle", "start_timeout"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and 0 < value < 600):
                 raise RobotConfigError(f"guardian.{name}: must be within 0..600 s, got {value!r}")
@@ -102,12 +111,18 @@ class Guardian:
     """The controller's handle on a running guardian process; see the module docstring.
 
     Use :meth:`start`; :meth:`beat` reports whether the guardian is still there, :meth:`close`
-    ends it (the robots get ``D,0,0`` once more, harmlessly, and the ports are released).
+    ends it (the robots get ``D,0,0`` once more, harmlessly, and the ports are released);
+    :attr:`gate` is what the robots' links write through (:meth:`robots.link.Link.guard`).
     """
 
-    def __init__(self, process: subprocess.Popen[bytes], beat_fd: int, config: GuardianConfig):
+    def __init__(
+        self, process: subprocess.Popen[bytes], beat_fd: int, board: mmap.mmap,
+        config: GuardianConfig,
+    ) -> None:
         self.process = process
         self.config = config
+        self.gate = WriteGate(beat_fd, board)
+        """Robot ``k`` of the ``ports`` given to :meth:`start` writes through it as slot ``k``."""
         self._fd = beat_fd
         self._ended = False
         self._stop = threading.Event()
@@ -139,6 +154,7 @@ class Guardian:
         names = {v: k for k, v in _TERMINATORS.items()}
         if terminator not in names:
             raise RobotConfigError(f"guardian: terminator {terminator!r} must be CR, LF or CR LF")
+        board_fd, board = new_board(len(ports))
         beat_r, beat_w = os.pipe()
         ready_r, ready_w = os.pipe()
         argv = [
@@ -146,9 +162,11 @@ class Guardian:
             "--controller", str(os.getpid()),
             "--heartbeat-fd", str(beat_r),
             "--ready-fd", str(ready_w),
+            "--board-fd", str(board_fd),
             "--silence", repr(config.silence),
             "--reply-timeout", repr(config.reply_timeout + bits_per_byte * 16 / baudrate),
             "--attempts", str(config.attempts),
+            "--settle", repr(config.settle),
             "--terminator", names[terminator],
         ]
         for fd, path in ports:
@@ -158,16 +176,17 @@ class Guardian:
         try:
             process = subprocess.Popen(
                 argv,
-                pass_fds=(beat_r, ready_w, *(fd for fd, _ in ports)),
+                pass_fds=(beat_r, ready_w, board_fd, *(fd for fd, _ in ports)),
                 env=os.environ | {"PYTHONPATH": path_var},
                 stdin=subprocess.DEVNULL,
             )
         except OSError as exc:
-            for fd in (beat_r, beat_w, ready_r, ready_w):
+            for fd in (beat_r, beat_w, ready_r, ready_w, board_fd):
                 os.close(fd)
             raise RobotError(f"guardian: cannot start {sys.executable}: {exc}") from exc
         os.close(beat_r)
         os.close(ready_w)
+        os.close(board_fd)  # the mapping stays
         try:
             ready = select.select([ready_r], [], [], config.start_timeout)[0]
             answer = os.read(ready_r, 1) if ready else b""
@@ -181,7 +200,7 @@ class Guardian:
                 f"guardian: the process did not get ready within {config.start_timeout:g} s"
             )
         os.set_blocking(beat_w, False)
-        return cls(process, beat_w, config)
+        return cls(process, beat_w, board, config)
 
     @property
     def pid(self) -> int:
@@ -204,6 +223,7 @@ class Guardian:
             self._thread.join(timeout)
         if self._fd >= 0:
             self._write(_BYE)
+            self.gate.shut()
             os.close(self._fd)
             self._fd = -1
         try:
@@ -258,15 +278,27 @@ def _freeze(pid: int) -> bool:
     return True
 
 
+_PAUSE = 0.01  # seconds between two E readings of a robot that is still decelerating
+
+
 class _Port:
+    """One robot's port in the guardian process, and where its stop stands."""
+
     def __init__(self, spec: str) -> None:
         fd, _, self.path = spec.partition("=")
         self.fd = int(fd)
         self.reader = protocol.LineReader()
         self.confirmed = False
-        self.error = ""
+        self.error = ""  # the port failed
+        self.why = ""  # the latest reason the stop is not confirmed yet
+        self.tries = 0  # D,0,0 written
+        self.expect = ""  # the reply awaited ("d" or "e"); "" when done (confirmed or given up)
+        self.due = 0.0  # when that reply is late, or (``later``) when to write the next E
+        self.later = False
+        self.settle_until = 0.0
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes) -> bool:
+        """Flush the input, write ``data``; False (and ``error`` set) when the port is dead."""
         for attempt in range(2):
             try:
                 termios.tcflush(self.fd, termios.TCIFLUSH)
@@ -274,7 +306,8 @@ class _Port:
                 pass  # not a terminal (or gone): nothing to flush
             try:
                 os.write(self.fd, data)
-                return
+                self.reader.clear()
+                return True
             except OSError as exc:
                 self.error = f"{self.path}: {exc}"
                 if attempt == 0:  # the descriptor died (a reconnected port): reopen the path
@@ -282,41 +315,103 @@ class _Port:
                         self.fd = os.open(self.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
                     except OSError as again:
                         self.error = f"{self.path}: {again}"
-                        return
+                        return False
+        return False
 
-    def read(self) -> None:
+    def read(self) -> list[protocol.Reply]:
         try:
             data = os.read(self.fd, 4096)
         except (BlockingIOError, InterruptedError):
-            return
+            return []
         except OSError as exc:
             self.error = f"{self.path}: {exc}"
-            return
-        for item in self.reader.feed(data):
-            if isinstance(item, protocol.Reply) and item.letter == "d":
-                self.confirmed = True
+            return []
+        return [item for item in self.reader.feed(data) if isinstance(item, protocol.Reply)]
 
 
-def _stop_all(ports: list[_Port], terminator: bytes, reply_timeout: float, attempts: int) -> None:
-    frame = terminator + protocol.encode("D", 0, 0, terminator=terminator)
-    for _ in range(attempts):
-        waiting = [p for p in ports if not p.confirmed]
-        if not waiting:
-            return
-        for port in waiting:
-            port.reader.clear()
-            port.write(frame)
-        deadline = time.monotonic() + reply_timeout
-        while (pending := [p for p in waiting if not p.confirmed]) and (
-            left := deadline - time.monotonic()
-        ) > 0:
+class _Stopper:
+    """Stop robots for sure: ``D,0,0``, its ``d``, then ``E`` until it reads ``0,0``.
+
+    The ``d`` alone is ambiguous: the reply to the controller's last command may arrive after the
+    input was flushed. The speeds read back after it are not: a robot whose stop was lost keeps
+    its speed, and is sent the stop again.
+    """
+
+    def __init__(self, terminator: bytes, reply_timeout: float, attempts: int, settle: float):
+        self.stop = terminator + protocol.encode("D", 0, 0, terminator=terminator)
+        self.read = protocol.encode("E", terminator=terminator)
+        self.reply_timeout = reply_timeout
+        self.attempts = attempts
+        self.settle = settle
+
+    def __call__(self, ports: Sequence[_Port]) -> None:
+        now = time.monotonic()
+        for port in ports:
+            port.confirmed, port.tries, port.why = False, 0, ""
+            self._send_stop(port, now)
+        while waiting := [p for p in ports if p.expect]:
+            listening = [p for p in waiting if not p.later]
+            left = max(0.0, min(p.due for p in waiting) - time.monotonic())
             try:
-                ready = select.select([p.fd for p in pending], [], [], left)[0]
+                ready = select.select([p.fd for p in listening], [], [], left)[0]
             except (OSError, ValueError):
                 return
-            for port in pending:
+            now = time.monotonic()
+            for port in listening:
                 if port.fd in ready:
-                    port.read()
+                    self._answer(port, port.read(), now)
+            for port in waiting:
+                if port.expect and port.due <= now:
+                    self._late(port, now)
+
+    def _send_stop(self, port: _Port, now: float) -> None:
+        port.expect, port.later = "", False
+        if port.tries >= self.attempts:
+            return  # given up: port.why says why
+        port.tries += 1
+        if port.write(self.stop):
+            port.expect, port.due = "d", now + self.reply_timeout
+
+    def _send_read(self, port: _Port, now: float) -> None:
+        port.expect, port.later = "", False
+        if port.write(self.read):
+            port.expect, port.due = "e", now + self.reply_timeout
+
+    def _answer(self, port: _Port, replies: list[protocol.Reply], now: float) -> None:
+        for reply in replies:
+            if port.expect == "d" and reply.letter == "d":
+                port.settle_until = now + self.settle
+                self._send_read(port, now)
+                return  # anything else read with it came before the E
+            if port.expect == "e" and reply.letter == "e":
+                try:
+                    left, right = protocol.speeds(reply)
+                except ProtocolError:
+                    continue
+                if (left, right) == (0, 0):
+                    port.confirmed, port.expect = True, ""
+                    return
+                port.why = f"still reads e,{left},{right} after its d"
+                if now < port.settle_until:  # decelerating (or its stop was lost): look again
+                    port.later, port.due = True, now + _PAUSE
+                else:
+                    self._send_stop(port, now)
+                return
+
+    def _late(self, port: _Port, now: float) -> None:
+        if port.later:
+            self._send_read(port, now)
+        elif port.expect == "e" and now < port.settle_until:
+            self._send_read(port, now)
+        else:
+            port.why = f"no {port.expect} reply"
+            self._send_stop(port, now)
+
+
+def _wait_written(board: mmap.mmap, slots: Sequence[int], pid: int) -> None:
+    """Wait until the controller's writes under way on ``slots`` went out (or it is gone)."""
+    while any(board[k] for k in slots) and _state(pid) not in (None, "Z", "X"):
+        time.sleep(0.001)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -325,9 +420,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--controller", type=int, required=True)
     parser.add_argument("--heartbeat-fd", type=int, required=True)
     parser.add_argument("--ready-fd", type=int, required=True)
+    parser.add_argument("--board-fd", type=int, required=True)
     parser.add_argument("--silence", type=float, required=True)
     parser.add_argument("--reply-timeout", type=float, required=True)
     parser.add_argument("--attempts", type=int, required=True)
+    parser.add_argument("--settle", type=float, required=True)
     parser.add_argument("--terminator", choices=sorted(_TERMINATORS), required=True)
     parser.add_argument("--port", action="append", default=[])
     args = parser.parse_args(argv)
@@ -335,6 +432,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGHUP, signal.SIGTSTP, signal.SIGTTIN, signal.SIGTTOU):
         signal.signal(sig, signal.SIG_IGN)
     ports = [_Port(spec) for spec in args.port]
+    board = mmap.mmap(args.board_fd, 0, prot=mmap.PROT_READ)
+    os.close(args.board_fd)
+    stop = _Stopper(
+        _TERMINATORS[args.terminator], args.reply_timeout, args.attempts, args.settle
+    )
     beat = args.heartbeat_fd
     os.write(args.ready_fd, _READY)
     os.close(args.ready_fd)
@@ -353,20 +455,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             clean = clean or _BYE in data
             last = time.monotonic()
     froze = _freeze(args.controller) if "frozen" in reason else False
-    _stop_all(ports, _TERMINATORS[args.terminator], args.reply_timeout, args.attempts)
-    os.close(beat)  # the controller's next heartbeat fails: its fleet refuses more commands
+    stop(ports)
+    # The controller's links refuse any moving write from now on (the gate); a write the freeze
+    # caught after its check is on the board, read while the controller cannot run.
+    os.close(beat)
+    under_way = [k for k in range(len(ports)) if board[k]]
     if froze:
         try:
             os.kill(args.controller, signal.SIGCONT)
         except ProcessLookupError:
             pass
+    if under_way:
+        _wait_written(board, under_way, args.controller)
+        stop([ports[k] for k in under_way])
     confirmed = sum(p.confirmed for p in ports)
     if not clean or confirmed < len(ports):
+        again = f"; stopped again after a write under way: {len(under_way)}" if under_way else ""
         lines = [
             f"flocklab guardian: controller pid {args.controller} {reason}: D,0,0 confirmed by "
-            f"{confirmed} of {len(ports)} robots"
+            f"{confirmed} of {len(ports)} robots{again}"
         ]
-        lines += [f"  {p.error or p.path + ': no d reply'}" for p in ports if not p.confirmed]
+        lines += [f"  {p.error or p.path + ': ' + p.why}" for p in ports if not p.confirmed]
         print("\n".join(lines), file=sys.stderr, flush=True)
     return 0 if confirmed == len(ports) else 1
 

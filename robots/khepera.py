@@ -16,6 +16,7 @@ from robots.errors import ProtocolError
 from robots.link import KheperaConfig, Link, LinkStats
 from robots.protocol import ControllerStatus, Reply
 from robots.units import EncoderUnwrapper, counts_to_metres
+from robots.write_gate import WriteGate
 
 __all__ = ["Khepera", "KheperaConfig", "LinkStats"]
 
@@ -159,6 +160,10 @@ class Khepera:
     def last_attempts(self) -> int:
         """Attempts the latest command took (1 when it went through at once)."""
         return self._link.last_attempts
+
+    def guard(self, gate: WriteGate | None, slot: int = 0) -> None:
+        """Write through a guardian's gate as robot ``slot`` (:meth:`robots.link.Link.guard`)."""
+        self._link.guard(gate, slot)
 
     def stats(self) -> LinkStats:
         """A snapshot of the link's health."""

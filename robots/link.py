@@ -18,6 +18,10 @@ commands on top of it. The policy (described with the protocol in ``docs/khepera
   :class:`PortError` and the robot is marked disconnected. Each later call first tries to reopen
   the same path, at most once per back-off interval (doubling from ``reconnect_initial`` up to
   ``reconnect_max`` seconds), so a caller ticking every 80 ms never blocks on a dead link.
+- A link guarded by a guardian (:meth:`Link.guard`) marks each write on the guardian's board and,
+  once the guardian has gone, refuses every write but those that cannot move the robot (the stop
+  ``D,0,0``, a bare terminator, the ``B`` probe) with :class:`robots.errors.Unguarded`
+  (:mod:`robots.write_gate`).
 """
 
 from __future__ import annotations
@@ -37,10 +41,12 @@ from robots.errors import (
     RobotConfigError,
     RobotError,
     RobotTimeout,
+    Unguarded,
 )
 from robots.protocol import Junk, LineReader, NotFound, Reply
 from robots.transport import SerialSettings, Transport
 from robots.model import KheperaModel
+from robots.write_gate import WriteGate
 
 __all__ = ["KheperaConfig", "Link", "LinkStats"]
 
@@ -214,6 +220,13 @@ class Link:
         self.last_attempts = 0
         """Attempts the latest command took (1 when it went through at once)."""
         self._ahead: tuple[bytes, float] | None = None  # a frame written ahead, and when
+        self._gate: WriteGate | None = None
+        self._slot = 0
+        terminator = self.config.serial.terminator
+        self._harmless = frozenset(
+            (terminator, protocol.encode("D", 0, 0, terminator=terminator),
+             protocol.encode("B", terminator=terminator))
+        )
         self._transport: Transport | None = Transport(port, self.config.serial)
 
     def command(self, letter: str, *args: int | str, retries: int | None = None) -> Reply:
@@ -280,14 +293,22 @@ class Link:
             self._reader.clear()
             start = time.monotonic()
             try:
-                transport.write(frame)
+                self._write(transport, frame)
             except PortError:
                 self._port_lost()
                 return None
+            except Unguarded:
+                return None  # the robot's own exchange reports it
             self._ahead = (frame, start)
             return start
         finally:
             self._lock.release()
+
+    def guard(self, gate: WriteGate | None, slot: int = 0) -> None:
+        """Write through ``gate`` (a running guardian's), as robot ``slot`` of its board; None:
+        unguarded writes again."""
+        with self._lock:
+            self._gate, self._slot = gate, int(slot)
 
     def stats(self) -> LinkStats:
         """A snapshot of the link's health."""
@@ -372,7 +393,7 @@ class Link:
             transport.discard_input()
             self._reader.clear()
             start = time.monotonic()
-            transport.write(frame)
+            self._write(transport, frame)
         else:
             start = written_at
         deadline = start + timeout
@@ -404,13 +425,13 @@ class Link:
     def _resync(self, transport: Transport, timeout: float) -> None:
         """Bare terminator, flush, then a ``B`` probe whose reply (if any) is awaited."""
         self._counts["resyncs"] += 1
-        transport.write(self.config.serial.terminator)
+        self._write(transport, self.config.serial.terminator)
         if self.config.resync_settle:
             time.sleep(self.config.resync_settle)
         probe = protocol.encode("B", terminator=self.config.serial.terminator)
         transport.discard_input()
         self._reader.clear()
-        transport.write(probe)
+        self._write(transport, probe)
         deadline = time.monotonic() + timeout
         while data := transport.read_until(deadline):
             for item in self._reader.feed(data):
@@ -418,6 +439,24 @@ class Link:
                     return
                 if isinstance(item, Junk):
                     self._counts["junk_lines"] += 1
+
+    def _write(self, transport: Transport, data: bytes) -> None:
+        """Write ``data`` whole, through the guardian's gate when there is one."""
+        gate = self._gate
+        if gate is None:
+            transport.write(data)
+            return
+        gate.enter(self._slot)
+        try:
+            if data not in self._harmless and not gate.is_open(self._slot):
+                raise Unguarded(
+                    f"{data.strip().decode(errors='replace')!r} refused: the guardian has gone "
+                    "(it stops the robots when this process freezes or dies)",
+                    port=self.port,
+                )
+            transport.write(data)
+        finally:
+            gate.leave(self._slot)
 
     def _answered(self, rtt: float) -> None:
         self._counts["replies"] += 1

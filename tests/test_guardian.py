@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,10 +22,10 @@ import pytest
 from conftest import Spawn
 from robots.emulator_config import EmulatorConfig
 from robots.emulator_fleet import EmulatorFleet
-from robots.errors import RobotConfigError
+from robots.errors import RobotConfigError, Unguarded
 from robots.fleet import Fleet, FleetConfig
-from robots.guardian import GuardianConfig
-from robots.khepera import KheperaConfig
+from robots.guardian import Guardian, GuardianConfig
+from robots.khepera import Khepera, KheperaConfig
 
 REPO = Path(__file__).resolve().parent.parent
 # Every robot must be at D,0,0 this soon after the controller was killed or frozen (the
@@ -33,6 +34,7 @@ WITHIN = 0.5
 
 CONTROLLER = """
 import sys
+import time
 import numpy as np
 from robots.fleet import Fleet, FleetConfig, Ticker
 from robots.guardian import GuardianConfig
@@ -54,6 +56,15 @@ with Fleet(paths, config) as fleet:
             print("hogging", flush=True)
             while True:
                 pass
+        if mode == "stall" and tick == 10:
+            # hold the interpreter for 0.6 s once, then drive on: the robot threads that waited
+            # for their replies (which the guardian flushed) retry once they run again
+            sys.setswitchinterval(1000.0)
+            print("stalling", flush=True)
+            start = time.monotonic()
+            while time.monotonic() - start < 0.6:
+                pass
+            sys.setswitchinterval(0.005)
 """
 
 
@@ -122,10 +133,14 @@ def test_a_killed_or_frozen_controller_leaves_every_robot_stopped(
     at = time.monotonic()
     os.kill(proc.pid, sig)
     assert_every_robot_stopped_by_the_guardian(emulators, marks, at)
+    if sig == signal.SIGSTOP:
+        # A controller stopped by somebody else stays stopped. When the stop caught a write under
+        # way (the signal lands right after the robots received their commands), the guardian
+        # waits until it is continued and that write went out, and stops that robot again.
+        os.kill(proc.pid, signal.SIGCONT)
     assert _gone_within(guardian, 10.0)  # the guardian ends itself after acting
     if sig == signal.SIGSTOP:
         # continued, the controller finds its guardian gone and refuses to drive on
-        os.kill(proc.pid, signal.SIGCONT)
         _, err = proc.communicate(timeout=30)
         assert proc.returncode == 1 and "guardian" in err, err
         for emu in emulators:
@@ -145,6 +160,107 @@ def test_a_controller_that_holds_the_interpreter_is_frozen_then_its_robots_stopp
     # the guardian continued the process it froze (it is running, hogging, not stopped)
     state = Path(f"/proc/{proc.pid}/stat").read_text().rpartition(")")[2].split()[0]
     assert state in ("R", "S"), state
+
+
+def _moves_after_the_first_stop(emu: object, mark: int) -> list[tuple[int, ...]]:
+    speeds = [r.args for r in emu.received[mark:] if r.letter == "D"]  # type: ignore[attr-defined]
+    assert (0, 0) in speeds, f"{emu.path} was never stopped: {speeds}"  # type: ignore[attr-defined]
+    return [s for s in speeds[speeds.index((0, 0)):] if s != (0, 0)]
+
+
+@pytest.mark.parametrize("controller", ["stall"], indirect=True)
+def test_a_controller_continued_after_a_freeze_sends_no_moving_command(
+    emulators: EmulatorFleet, controller: tuple[subprocess.Popen[str], int]
+) -> None:
+    proc, guardian = controller
+    marks = [e.mark() for e in emulators]
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "stalling"
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1 and "guardian" in err, err
+    assert _gone_within(guardian, 10.0)
+    for emu, mark in zip(emulators, marks, strict=True):
+        assert _moves_after_the_first_stop(emu, mark) == [], f"{emu.path}; stderr: {err}"
+        assert emu.world.targets(emu.index) == (0.0, 0.0)
+
+
+@pytest.fixture
+def robot(emulators: EmulatorFleet) -> Iterator[Khepera]:
+    with Khepera(emulators[0].path, KheperaConfig(reply_timeout=0.5)) as robot:
+        yield robot
+
+
+@pytest.fixture
+def guardian(robot: Khepera) -> Iterator[Guardian]:
+    fd = robot.fileno()
+    assert fd is not None
+    guardian = Guardian.start([(fd, robot.port)], GuardianConfig(reply_timeout=1.0, settle=1.0))
+    try:
+        yield guardian
+    finally:
+        if guardian.process.poll() is None:
+            guardian.process.kill()
+        guardian.close()
+
+
+def test_a_guarded_link_refuses_moving_commands_once_the_guardian_has_gone(
+    emulators: EmulatorFleet, robot: Khepera, guardian: Guardian
+) -> None:
+    robot.guard(guardian.gate, 0)
+    robot.set_wheel_speeds(10, 10)
+    guardian.process.kill()  # its end of the heartbeat pipe closes with it
+    guardian.process.wait()
+    mark = emulators[0].mark()
+    with pytest.raises(Unguarded, match="guardian has gone"):
+        robot.set_wheel_speeds(20, 20)
+    assert not robot.write_ahead_wheel_speeds(20, 20)
+    robot.stop()  # a stop is never refused
+    assert [r.raw for r in emulators[0].received[mark:]] == [b"D,0,0"]
+
+
+def test_a_write_under_way_when_the_guardian_acts_is_followed_by_its_stop(
+    emulators: EmulatorFleet, robot: Khepera, guardian: Guardian
+) -> None:
+    emu = emulators[0]
+    robot.guard(guardian.gate, 0)
+    guardian.gate.enter(0)  # a write has passed its check when the guardian acts ...
+    closing = threading.Thread(target=guardian.close)
+    closing.start()
+    try:
+        first = emu.wait_for(lambda r: r.letter == "D" and r.args == (0, 0), 10.0)
+        assert first is not None
+        time.sleep(0.2)
+        assert guardian.alive  # it waits for that write
+        robot.guard(None)  # ... and goes out now, late
+        robot.write_ahead_wheel_speeds(20, 20)
+        guardian.gate.leave(0)
+    finally:
+        closing.join(30)
+    assert not closing.is_alive() and guardian.process.returncode == 0
+    assert _moves_after_the_first_stop(emu, emu.received.index(first)) == [(20, 20)]
+    assert [r.args for r in emu.received if r.letter == "D"][-1] == (0, 0)
+    assert emu.world.targets(emu.index) == (0.0, 0.0)
+
+
+def test_a_late_d_does_not_pass_for_the_guardians_confirmation(
+    emulators: EmulatorFleet, robot: Khepera, guardian: Guardian
+) -> None:
+    emu = emulators[0]
+    emu.faults.latency_s = 0.3  # every reply comes 0.3 s late
+    robot.write_ahead_wheel_speeds(20, 20)  # the controller's last command; its d is on the way
+    assert emu.wait_for(lambda r: r.letter == "D" and r.args == (20, 20), 10.0) is not None
+    emu.faults.drop_command = 1.0  # and the guardian's first stop is lost on the line
+    closing = threading.Thread(target=guardian.close)
+    closing.start()
+    try:
+        lost = emu.wait_for(lambda r: r.letter == "D" and not r.applied, 10.0)
+        assert lost is not None
+        emu.faults.drop_command = 0.0
+    finally:
+        closing.join(30)
+    assert not closing.is_alive() and guardian.process.returncode == 0
+    stops = [r for r in emu.received if r.letter == "D" and r.args == (0, 0)]
+    assert [r.applied for r in stops][:1] == [False] and any(r.applied for r in stops)
+    assert emu.world.targets(emu.index) == (0.0, 0.0)
 
 
 def test_a_clean_close_ends_the_guardian_and_releases_the_ports(emulators: EmulatorFleet) -> None:
