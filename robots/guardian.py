@@ -305,7 +305,7 @@ class _Port:
             except (termios.error, OSError):
                 pass  # not a terminal (or gone): nothing to flush
             try:
-                os.write(self.fd, data)
+                self._write_whole(data)
                 self.reader.clear()
                 return True
             except OSError as exc:
@@ -317,6 +317,18 @@ class _Port:
                         self.error = f"{self.path}: {again}"
                         return False
         return False
+
+    def _write_whole(self, data: bytes) -> None:
+        # The descriptor is non-blocking (the controller's open file): a write finds the tty busy
+        # while another writer's line is going in, or its buffer full (a stuck line).
+        deadline = time.monotonic() + 0.5
+        while data:
+            try:
+                data = data[os.write(self.fd, data):]
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    raise
+                select.select([], [self.fd], [], 0.01)
 
     def read(self) -> list[protocol.Reply]:
         try:
