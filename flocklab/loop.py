@@ -449,7 +449,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     vision = _Schedule(t0, settings.vision_period, settings.miss_tolerance)
     command = _Schedule(t0, settings.command_period, settings.miss_tolerance)
     end = math.inf if settings.duration is None else t0 + settings.duration
-    seen_at = np.full(n, -math.inf)  # run-clock time each robot was last seen, s
+    seen_at = np.full(n, -math.inf)  # frame time (the tracker's) each robot was last seen, s
     held_xy = np.full((n, 2), np.nan)
     held_theta = np.zeros(n)
     carry = np.zeros((n, 2))
@@ -546,7 +546,10 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                 carry, controlled = step.carry, step.controlled
                 ready = clock.now()
                 latency = ready - arrived if delivered else None
-                outbox.publish(step.wheels, controlled, seen_at, float(poses.t) if delivered else None)
+                # The stop rule of the command ticks runs on the run clock; a pose's age is a duration
+                # in the frames' own time base (a replay's is the recording's, a device's its clock).
+                outbox.publish(step.wheels, controlled, ready - (poses.t - seen_at),
+                               float(poses.t) if delivered else None)
                 if latency is not None:
                     latencies.append(latency)
                     capture_latencies.append(ready - poses.t)

@@ -191,6 +191,37 @@ def test_a_lab_run_on_ports_drives_the_robots_and_ends_with_every_robot_stopped(
     assert sent and all(m["sent"] for m in sent)
 
 
+@pytest.mark.slow
+def test_a_lab_run_whose_frames_lag_its_clock_still_drives_the_robots(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Frames timed on another clock than the run's (a replay's recording time; here 1 s behind,
+    as a loaded machine's skipped vision ticks leave it): a pose's age is what makes it stale, not
+    the difference of the two clocks (which stopped every robot for the whole run)."""
+    from robots.emulator import EmulatorConfig
+    from robots.emulator_fleet import EmulatorFleet
+
+    assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "3", "--frames", "40"]) == 0
+    capsys.readouterr()
+    index = tmp_path / "ds" / "truth.jsonl"
+    rows = [json.loads(line) for line in index.read_text().splitlines()]
+    index.write_text("".join(json.dumps(row | {"t": row["t"] - 1.0}) + "\n" for row in rows))
+    with EmulatorFleet(3, config=EmulatorConfig(seed=1)) as robots:
+        text = "\n".join([
+            "[experiment]\nduration = 2.0",
+            "[[cameras]]\nname = \"cam0\"\nfile = \"ds\"", "[[cameras]]\nname = \"cam1\"\nfile = \"ds\"",
+            "[markers]\nbuiltin = true",
+            *[f"[[robots]]\nid = {k + 1}\nport = \"{path}\"" for k, path in enumerate(robots.paths)],
+            "[link]\nreply_timeout = 0.5\nwatchdog_timeout = 1.0",
+        ])
+        (tmp_path / "lab.toml").write_text(text)
+        assert main(["run", str(tmp_path / "lab.toml"), "--no-record", "--json"]) == 0
+        moving = [sum(r.letter == "D" and r.args != (0, 0) for r in e.received) for e in robots]
+        assert sum(moving) > 5, f"moving commands per robot: {moving}"
+        for emulator in robots:
+            assert [r.args for r in emulator.received if r.letter == "D"][-1] == (0, 0)
+
+
 def _guardian_of(controller: int) -> int | None:
     """Pid of the running ``robots.guardian`` that guards ``controller``, None when there is none."""
     for entry in Path("/proc").iterdir():
