@@ -475,9 +475,15 @@ class Link:
             )
         try:
             self._transport = Transport(self.port, self.config.serial)
-        except PortError:
+        except PortError as exc:
             self._next_reconnect = now + self._backoff
             self._backoff = min(2.0 * self._backoff, self.config.reconnect_max)
+            if self._gate is not None and exc.detail.startswith("busy"):
+                raise PortError(
+                    "busy: this process's guardian holds the port (it inherited it with its "
+                    "exclusive lock), so it cannot be reopened while the guardian runs",
+                    port=self.port,
+                ) from exc
             raise
         self._backoff = self.config.reconnect_initial
         self._counts["reconnects"] += 1

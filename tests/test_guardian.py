@@ -22,7 +22,7 @@ import pytest
 from conftest import Spawn
 from robots.emulator_config import EmulatorConfig
 from robots.emulator_fleet import EmulatorFleet
-from robots.errors import RobotConfigError, Unguarded
+from robots.errors import PortError, RobotConfigError, Unguarded
 from robots.fleet import Fleet, FleetConfig
 from robots.guardian import Guardian, GuardianConfig
 from robots.khepera import Khepera, KheperaConfig
@@ -215,6 +215,20 @@ def test_a_guarded_link_refuses_moving_commands_once_the_guardian_has_gone(
     assert not robot.write_ahead_wheel_speeds(20, 20)
     robot.stop()  # a stop is never refused
     assert [r.raw for r in emulators[0].received[mark:]] == [b"D,0,0"]
+
+
+def test_a_port_closed_while_guarded_cannot_be_reopened_and_the_error_says_why(
+    robot: Khepera, guardian: Guardian
+) -> None:
+    robot.guard(guardian.gate, 0)
+    robot.version()
+    robot.close()  # as the link does after a fault while the device stays
+    with pytest.raises(PortError, match="guardian holds the port"):
+        robot.version()
+    robot.guard(None)
+    guardian.close()  # the guardian lets go of the port: it reopens
+    time.sleep(0.3)  # the link's reconnect back-off
+    assert robot.version()[0]
 
 
 def test_a_write_under_way_when_the_guardian_acts_is_followed_by_its_stop(
