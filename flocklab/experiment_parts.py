@@ -11,6 +11,7 @@ which devices and ports are missing.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,14 +39,16 @@ def loop_settings(exp: Experiment, *, dry_run: bool = False, duration: float | N
     )
 
 
-def open_camera(cam: CameraSpec, *, period: float) -> FrameSource:
+def open_camera(cam: CameraSpec, *, period: float, clock: Callable[[], float]) -> FrameSource:
     """The frame source of a device or file camera; image folders without timestamps are timed
-    every ``period`` seconds. Raises :class:`vision.errors.SourceError` naming the device or file."""
+    every ``period`` seconds. A device's frames are stamped on ``clock`` (the run clock's ``now``,
+    seconds), the clock of the loop's deadlines and latencies. Raises
+    :class:`vision.errors.SourceError` naming the device or file."""
     width, height = cam.model.image_size
     if cam.source == "device":
         return OpenCVDeviceSource(cam.device, width=width, height=height, camera=cam.name,
                                   exposure=cam.exposure, white_balance=cam.white_balance,
-                                  exposure_s=cam.exposure_s, latency_s=cam.latency_s)
+                                  exposure_s=cam.exposure_s, latency_s=cam.latency_s, clock=clock)
     if cam.source != "file" or cam.file is None:
         raise ValueError(f"camera {cam.name}: a {cam.source} camera has no frame source of its own")
     if cam.dataset:

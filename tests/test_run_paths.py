@@ -248,3 +248,35 @@ def test_file_cameras_are_read_as_an_image_folder_and_a_video(tmp_path: Path, ca
             seen[name] |= {int(i) for i in p["markers"]["ids"]}
     assert seen["cam0"] | seen["cam1"] == {1, 2, 3}, seen
     assert seen["cam0"] and seen["cam1"], seen
+
+
+def test_device_cameras_stamp_their_frames_on_the_run_clock(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Cameras on devices (here videos that OpenCV opens as it opens a device node): their frames
+    are stamped on the loop's run clock, so the capture-to-command latency is a few milliseconds,
+    not the machine's uptime, and the robots they see are controlled, not held stale."""
+    import cv2
+
+    assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "3", "--frames", "30"]) == 0
+    capsys.readouterr()
+    for cam in ("cam0", "cam1"):
+        frames = sorted((tmp_path / "ds" / "frames" / cam).glob("*.png"))
+        first = cv2.imread(str(frames[0]))
+        video = cv2.VideoWriter(str(tmp_path / f"{cam}.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10.0,
+                                (first.shape[1], first.shape[0]))
+        try:
+            for f in frames:
+                video.write(cv2.imread(str(f)))
+        finally:
+            video.release()
+    text = "\n".join([
+        "[experiment]\nduration = 1.5",
+        *[f"[[cameras]]\nname = \"{cam}\"\ndevice = \"{tmp_path / f'{cam}.avi'}\"\ncalibration = \"ds/{cam}.yaml\""
+          for cam in ("cam0", "cam1")],
+        *[f"[[robots]]\nid = {k + 1}\nport = \"{tmp_path / f'absent{k}'}\"" for k in range(3)],
+    ])
+    (tmp_path / "lab.toml").write_text(text)
+    assert main(["run", str(tmp_path / "lab.toml"), "--dry-run", "--no-record", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["steps"] >= 5, summary
+    assert 0.0 <= summary["capture_latency_median"] < 1.0, summary
+    assert summary["send_age_median"] is None or 0.0 <= summary["send_age_median"] < 1.0, summary

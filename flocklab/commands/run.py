@@ -174,10 +174,11 @@ def _build(stack: ExitStack, args: argparse.Namespace, exp: Experiment) -> tuple
     missing = [m for m in probe(exp) if m.what == "camera" or not args.dry_run]
     if missing:
         raise CliError(f"{exp.path}: " + "; ".join(f"field '{m.field}': {m}" for m in missing), 1)
+    clock = MonotonicClock()
     sources = []
     for k, cam in enumerate(exp.cameras):
         try:
-            source = open_camera(cam, period=exp.rates.vision)
+            source = open_camera(cam, period=exp.rates.vision, clock=clock.now)
         except SourceError as exc:
             where = f"cameras[{k}].{'device' if cam.source == 'device' else 'file'}"
             raise CliError(f"{exp.path}: field '{where}': camera {cam.name}: {exc}", 1) from None
@@ -195,7 +196,7 @@ def _build(stack: ExitStack, args: argparse.Namespace, exp: Experiment) -> tuple
         except RobotError as exc:
             raise CliError(f"robots: {exc}", 1) from None
         stack.callback(link.close)
-    return LabParts(sources=sources, tracker=tracker, vehicle=exp.vehicle(), link=link), settings, MonotonicClock(), None
+    return LabParts(sources=sources, tracker=tracker, vehicle=exp.vehicle(), link=link), settings, clock, None
 
 
 def _recorder(args: argparse.Namespace, exp: Experiment, path: Path, settings: LoopSettings, parts: LabParts,
