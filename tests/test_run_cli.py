@@ -138,6 +138,20 @@ def test_robots_on_ports_that_do_not_exist_exit_1_naming_the_port(tmp_path: Path
     assert "absent0" in err and err.count("\n") == 1
 
 
+def _lab_on_ports(folder: Path, ports: list[str], *, duration: float, extra: tuple[str, ...] = ()) -> Path:
+    """``lab.toml`` in ``folder``: both cameras on the rendered dataset ``ds``, the built-in
+    markers, robot ``k + 1`` on ``ports[k]``, then the ``extra`` tables (TOML text)."""
+    text = "\n".join([
+        f"[experiment]\nduration = {duration}",
+        "[[cameras]]\nname = \"cam0\"\nfile = \"ds\"", "[[cameras]]\nname = \"cam1\"\nfile = \"ds\"",
+        "[markers]\nbuiltin = true",
+        *[f"[[robots]]\nid = {k + 1}\nport = \"{port}\"" for k, port in enumerate(ports)],
+        *extra,
+    ])
+    (folder / "lab.toml").write_text(text)
+    return folder / "lab.toml"
+
+
 def _guardians() -> list[int]:
     """Pids of this process's children that run ``robots.guardian``."""
     import os
@@ -166,15 +180,10 @@ def test_a_lab_run_on_ports_drives_the_robots_and_ends_with_every_robot_stopped(
     assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "3", "--frames", "40"]) == 0
     capsys.readouterr()
     with EmulatorFleet(3, config=EmulatorConfig(seed=1)) as robots:
-        text = "\n".join([
-            "[experiment]\nduration = 2.0",
-            "[[cameras]]\nname = \"cam0\"\nfile = \"ds\"", "[[cameras]]\nname = \"cam1\"\nfile = \"ds\"",
-            "[markers]\nbuiltin = true",
-            *[f"[[robots]]\nid = {k + 1}\nport = \"{path}\"" for k, path in enumerate(robots.paths)],
+        _lab_on_ports(tmp_path, robots.paths, duration=2.0, extra=(
             "[link]\nreply_timeout = 0.5\nwatchdog_timeout = 1.0",
             "[guardian]\nsilence = 2.0\nheartbeat_period = 0.05",
-        ])
-        (tmp_path / "lab.toml").write_text(text)
+        ))
         record = tmp_path / "lab.mcap"
         assert main(["run", str(tmp_path / "lab.toml"), "--record", str(record), "--json"]) == 0
         summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -207,14 +216,7 @@ def test_a_lab_run_whose_frames_lag_its_clock_still_drives_the_robots(
     rows = [json.loads(line) for line in index.read_text().splitlines()]
     index.write_text("".join(json.dumps(row | {"t": row["t"] - 1.0}) + "\n" for row in rows))
     with EmulatorFleet(3, config=EmulatorConfig(seed=1)) as robots:
-        text = "\n".join([
-            "[experiment]\nduration = 2.0",
-            "[[cameras]]\nname = \"cam0\"\nfile = \"ds\"", "[[cameras]]\nname = \"cam1\"\nfile = \"ds\"",
-            "[markers]\nbuiltin = true",
-            *[f"[[robots]]\nid = {k + 1}\nport = \"{path}\"" for k, path in enumerate(robots.paths)],
-            "[link]\nreply_timeout = 0.5\nwatchdog_timeout = 1.0",
-        ])
-        (tmp_path / "lab.toml").write_text(text)
+        _lab_on_ports(tmp_path, robots.paths, duration=2.0, extra=("[link]\nreply_timeout = 0.5\nwatchdog_timeout = 1.0",))
         assert main(["run", str(tmp_path / "lab.toml"), "--no-record", "--json"]) == 0
         moving = [sum(r.letter == "D" and r.args != (0, 0) for r in e.received) for e in robots]
         assert sum(moving) > 5, f"moving commands per robot: {moving}"
@@ -293,14 +295,8 @@ def test_a_killed_lab_run_leaves_no_robot_moving(tmp_path: Path, spawn) -> None:
 
     assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "3", "--frames", "100"]) == 0
     with EmulatorFleet(3, config=EmulatorConfig(seed=1)) as robots:
-        text = "\n".join([
-            "[experiment]\nduration = 60.0",
-            "[[cameras]]\nname = \"cam0\"\nfile = \"ds\"", "[[cameras]]\nname = \"cam1\"\nfile = \"ds\"",
-            "[markers]\nbuiltin = true",
-            *[f"[[robots]]\nid = {k + 1}\nport = \"{path}\"" for k, path in enumerate(robots.paths)],
-            "[link]\nreply_timeout = 0.5\nwatchdog_timeout = 5.0",  # the driver's own watchdog dies too
-        ])
-        (tmp_path / "lab.toml").write_text(text)
+        _lab_on_ports(tmp_path, robots.paths, duration=60.0,
+                      extra=("[link]\nreply_timeout = 0.5\nwatchdog_timeout = 5.0",))  # the driver's watchdog dies too
         stderr = tmp_path / "stderr.txt"  # a file: the guardian inherits it, and it never fills up
         with stderr.open("w") as err:
             run = spawn([sys.executable, "-m", "flocklab", "run", str(tmp_path / "lab.toml"), "--no-record"],

@@ -212,23 +212,27 @@ def test_check_on_the_lab_template_names_devices_and_fields(capsys: pytest.Captu
     assert code == (0 if cameras_present and all(Path(f"/dev/rfcomm{k}").exists() for k in range(7)) else 1)
 
 
+def _video_of(frames: Path, video: Path) -> None:
+    """Write the PNG frames of the folder ``frames`` (in name order) as an MJPG video at 10 fps."""
+    import cv2
+
+    paths = sorted(frames.glob("*.png"))
+    first = cv2.imread(str(paths[0]))
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (first.shape[1], first.shape[0]))
+    try:
+        for path in paths:
+            writer.write(cv2.imread(str(path)))
+    finally:
+        writer.release()
+
+
 def test_file_cameras_are_read_as_an_image_folder_and_a_video(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A lab file whose cameras are recorded frames: cam0 an image folder, cam1 a video (MJPG,
     written from the same rendered frames), each with its calibration file; robots on ports, a dry
     run (nothing is sent, so no port is opened): the tracker finds the robots in both."""
-    import cv2
-
     assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "3", "--frames", "12"]) == 0
     capsys.readouterr()
-    frames = sorted((tmp_path / "ds" / "frames" / "cam1").glob("*.png"))
-    first = cv2.imread(str(frames[0]))
-    video = cv2.VideoWriter(str(tmp_path / "cam1.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10.0,
-                            (first.shape[1], first.shape[0]))
-    try:
-        for f in frames:
-            video.write(cv2.imread(str(f)))
-    finally:
-        video.release()
+    _video_of(tmp_path / "ds" / "frames" / "cam1", tmp_path / "cam1.avi")
     text = "\n".join([
         "[experiment]\nduration = 1.0",
         "[[cameras]]\nfile = \"ds/frames/cam0\"\ncalibration = \"ds/cam0.yaml\"",
@@ -252,22 +256,12 @@ def test_file_cameras_are_read_as_an_image_folder_and_a_video(tmp_path: Path, ca
 
 def test_device_cameras_stamp_their_frames_on_the_run_clock(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Cameras on devices (here videos that OpenCV opens as it opens a device node): their frames
-    are stamped on the loop's run clock, so the capture-to-command latency is a few milliseconds,
-    not the machine's uptime, and the robots they see are controlled, not held stale."""
-    import cv2
-
+    are stamped on the loop's run clock, so the capture-to-command latency and the pose age at
+    send are fractions of a second, not the machine's uptime."""
     assert main(["render", "-o", str(tmp_path / "ds"), "--robots", "3", "--frames", "30"]) == 0
     capsys.readouterr()
     for cam in ("cam0", "cam1"):
-        frames = sorted((tmp_path / "ds" / "frames" / cam).glob("*.png"))
-        first = cv2.imread(str(frames[0]))
-        video = cv2.VideoWriter(str(tmp_path / f"{cam}.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10.0,
-                                (first.shape[1], first.shape[0]))
-        try:
-            for f in frames:
-                video.write(cv2.imread(str(f)))
-        finally:
-            video.release()
+        _video_of(tmp_path / "ds" / "frames" / cam, tmp_path / f"{cam}.avi")
     text = "\n".join([
         "[experiment]\nduration = 1.5",
         *[f"[[cameras]]\nname = \"{cam}\"\ndevice = \"{tmp_path / f'{cam}.avi'}\"\ncalibration = \"ds/{cam}.yaml\""
