@@ -75,6 +75,33 @@ def _graph(pairs: RangePairs) -> csr_array:
     return csr_array((np.ones(count), pairs.b.astype(index), indptr), shape=(n, n))
 
 
+#: Up to this many robots, the components are counted by a union-find over the pairs (a lab's
+#: fleet: scipy's sparse graph costs more to build than the few pairs cost to join).
+_UNION_FIND_MAX = 48
+
+
+def _component_count(pairs: RangePairs) -> int:
+    """The number of connected components of the r-graph ``pairs``."""
+    n = len(pairs.order)
+    if n > _UNION_FIND_MAX:
+        return int(connected_components(_graph(pairs), directed=False, return_labels=False))
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]  # path halving
+            i = parent[i]
+        return i
+
+    count = n
+    for i, j in zip(pairs.a.tolist(), pairs.b.tolist(), strict=True):
+        ri, rj = root(i), root(j)
+        if ri != rj:
+            parent[ri] = rj
+            count -= 1
+    return count
+
+
 def components(positions: np.ndarray, r: float) -> tuple[int, np.ndarray]:
     """Connected components of the r-graph: their number and the ``(N,)`` label of each robot.
 
@@ -224,7 +251,7 @@ def measure(
     d2 = pairs.squared_distances[pairs.edge_order()]
     dev = np.sqrt(d2) - d
     energy = float(2.0 * np.sum(dev**2) / (len(dev) + 1))
-    count = int(connected_components(_graph(pairs), directed=False, return_labels=False))
+    count = _component_count(pairs)
     return FlockMetrics(
         deviation_energy=energy,
         deviation_energy_normalized=energy / d**2,

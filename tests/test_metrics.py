@@ -179,3 +179,20 @@ def test_the_controllers_graph_gives_the_same_metrics_and_a_foreign_one_is_refus
         metrics.measure(p[:-1], D, R, pairs=out.pairs)
     with pytest.raises(ControlError, match="r = 0.4 m"):
         metrics.measure(p, D, 0.4, pairs=out.pairs)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    n=st.integers(2, 60),
+    span=st.floats(0.1, 3.0),
+    r=st.floats(0.05, 0.8),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_the_component_count_equals_scipys_for_few_and_many_robots(n, span, r, seed):
+    """The union-find of a lab's fleet and scipy's sparse graph (beyond it) count the same
+    components of the r-graph, checked against scipy on the brute-force pairs."""
+    positions = np.random.default_rng(seed).uniform(0.0, span, (n, 2))
+    diff = positions[:, None, :] - positions[None, :, :]
+    i, j = np.nonzero(np.triu((diff**2).sum(axis=2) < r * r, 1))
+    expected = connected_components(coo_array((np.ones(len(i)), (i, j)), shape=(n, n)), directed=False)[0]
+    assert metrics.measure(positions, 0.8 * r, r).components == expected
