@@ -177,7 +177,9 @@ def measure(robots: int, seconds: float, fast: bool, folder: Path, tag: str,
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seconds", type=float, default=10.0, help="seconds of each run (default 10)")
+    parser.add_argument("--seconds", type=float, default=30.0,
+                        help="seconds of each run (default 30: 300 vision ticks, so that the p99 is not the "
+                             "largest tick but one)")
     parser.add_argument("--busy", type=int, default=0, metavar="N",
                         help="also run in real time beside N CPU-bound processes")
     parser.add_argument("--robots", type=int, nargs="+", default=[7, 30])
