@@ -117,26 +117,14 @@ class TrackerConfig:
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise VisionError(f"tracker config: {name} must be positive, got {value!r}")
-        if self.search_downscale is not None and (
-            not isinstance(self.search_downscale, int) or self.search_downscale < 1
-        ):
-            raise VisionError(
-                f"tracker config: search_downscale must be an integer >= 1 or None, got {self.search_downscale!r}"
-            )
-        if not isinstance(self.white_balance_every, int) or self.white_balance_every < 1:
-            raise VisionError(
-                f"tracker config: white_balance_every must be an integer >= 1, got {self.white_balance_every!r}"
-            )
-        if self.full_frame_every is not None and (
-            not isinstance(self.full_frame_every, int) or self.full_frame_every < 1
-        ):
-            raise VisionError(
-                f"tracker config: full_frame_every must be an integer >= 1 or None, got {self.full_frame_every!r}"
-            )
-        if not isinstance(self.clutter_every, int) or self.clutter_every < 1:
-            raise VisionError(
-                f"tracker config: clutter_every must be an integer >= 1, got {self.clutter_every!r}"
-            )
+        for name, optional in (("search_downscale", True), ("white_balance_every", False),
+                               ("full_frame_every", True), ("clutter_every", False)):
+            value = getattr(self, name)
+            if optional and value is None:
+                continue
+            if not isinstance(value, int) or value < 1:
+                allowed = "an integer >= 1 or None" if optional else "an integer >= 1"
+                raise VisionError(f"tracker config: {name} must be {allowed}, got {value!r}")
 
 
 @dataclass(frozen=True)
