@@ -20,7 +20,10 @@ deadline passed by more than a period are skipped (and counted), the schedule is
 In real time the command tick runs in a thread of its own (:class:`_CommandTicker`), so a vision
 tick that takes longer than usual (a whole-frame search, rendering in the demo) does not delay the
 robots' commands: the vision tick publishes the newest wheel speeds in an :class:`_Outbox` and the
-ticker sends whatever is there at each deadline. OpenCV and numpy release the interpreter lock, and
+ticker sends whatever is there at each deadline. The commands leave at the deadline, but the
+robots' replies wait (``reply_hold``) while a vision tick computes, until it has published: the
+driver's threads that read them (one per robot) would each take the interpreter lock from the
+tracker, and at 30 robots a command tick inside a vision tick doubled its latency. OpenCV and numpy release the interpreter lock, and
 the interpreter's switch interval is shortened during the run (``switch_interval``) so that Python
 work of the vision tick hands over to the waking ticker within a millisecond. With
 ``ticker_priority`` the ticker's thread runs on ``SCHED_FIFO``: the operating system wakes it at
@@ -70,7 +73,7 @@ from vision.poses import PoseSet
 class RobotLink(Protocol):
     """What the loop needs of the robots' side (:class:`robots.Fleet`, or :class:`DryLink`)."""
 
-    def send_wheel_speeds(self, wheels: Any) -> int: ...
+    def send_wheel_speeds(self, wheels: Any, *, before_replies: Callable[[], object] | None = None) -> int: ...
 
     def health(self) -> Sequence[Any]: ...
 
@@ -90,8 +93,8 @@ class DryLink:
         self.count = int(count)
         self.sent = 0
 
-    def send_wheel_speeds(self, wheels: Any) -> int:
-        """Count the tick; nothing leaves the process."""
+    def send_wheel_speeds(self, wheels: Any, *, before_replies: Callable[[], object] | None = None) -> int:
+        """Count the tick; nothing leaves the process (no replies: ``before_replies`` is not called)."""
         self.sent += 1
         return self.sent - 1
 
@@ -154,6 +157,12 @@ class LoopSettings:
     switch_interval:
         The interpreter's switch interval during a real-time run, s: the longest a waking ticker
         waits for the interpreter lock while another thread computes.
+    reply_hold:
+        In real time, the longest the robots' replies to a command tick wait (s) while a vision
+        tick computes, from its release to its commands' publication: the command tick writes
+        every command at its deadline, then wakes the driver's robot threads (which read the
+        replies with the interpreter lock, and retry a lost command) only once the vision tick
+        has published, or after this long. ``0``: at once. Less than ``command_period``.
     opencv_threads:
         OpenCV's threads during a real-time run (``cv2.setNumThreads``; restored at the end). The
         tracker's OpenCV calls work on windows of a frame, too small to share out: with 1 they run
@@ -182,6 +191,7 @@ class LoopSettings:
     ticker_priority: int | None = None
     vision_nice: int | None = None
     switch_interval: float = 0.001
+    reply_hold: float = 0.025
     opencv_threads: int | None = 1
 
     def __post_init__(self) -> None:
@@ -196,6 +206,9 @@ class LoopSettings:
             raise ValueError("loop settings: robot_ids is empty")
         if self.frames_every is not None and self.frames_every < 1:
             raise ValueError(f"loop settings: frames_every = {self.frames_every!r} must be >= 1")
+        if not (math.isfinite(self.reply_hold) and 0 <= self.reply_hold < self.command_period):
+            raise ValueError(f"loop settings: reply_hold = {self.reply_hold!r} must be >= 0 s and less than "
+                             f"command_period ({self.command_period!r} s)")
         if self.opencv_threads is not None and self.opencv_threads < 1:
             raise ValueError(f"loop settings: opencv_threads = {self.opencv_threads!r} must be >= 1 or None")
 
@@ -360,9 +373,15 @@ class _Schedule:
 
 class _Outbox:
     """The newest wheel speeds and what the stop rule needs, handed from the vision tick (which
-    publishes them) to the command tick (which sends them); safe across threads."""
+    publishes them) to the command tick (which sends them); safe across threads.
+
+    Between :meth:`hold` (a vision tick's release) and :meth:`publish` (its commands) the vision
+    tick computes: :meth:`wait_published` lets the command tick hold the robots' replies back
+    until then."""
 
     def __init__(self, n: int, stale_after: float) -> None:
+        self._published = threading.Event()
+        self._published.set()
         self._lock = threading.Lock()
         self._stale_after = stale_after
         self._wheels = np.zeros((n, 2), dtype=np.int64)
@@ -380,6 +399,20 @@ class _Outbox:
             self._wheels, self._controlled, self._seen_at = wheels.copy(), controlled.copy(), seen_at.copy()
             if commands_from is not None:
                 self._commands_from, self._pending = commands_from, True
+        self.release()
+
+    def hold(self) -> None:
+        """A vision tick starts computing: replies wait until :meth:`publish` (or :meth:`release`)."""
+        self._published.clear()
+
+    def release(self) -> None:
+        """No vision tick computes (published, or the loop is ending)."""
+        self._published.set()
+
+    def wait_published(self, timeout: float) -> None:
+        """Return when no vision tick computes, or after ``timeout`` seconds (wall time)."""
+        if timeout > 0:
+            self._published.wait(timeout)
 
     def take(self, now: float) -> np.ndarray:
         """The wheel speeds to send at ``now``: ``D,0,0`` to a robot stale or not controlled."""
@@ -396,10 +429,12 @@ class _CommandTicker(threading.Thread):
     speeds go to the link. An error ends the ticker and is kept for the loop to raise."""
 
     def __init__(self, schedule: _Schedule, outbox: _Outbox, link: RobotLink, clock: Clock, *,
-                 end: float, dry_run: bool, stop: threading.Event, priority: int | None = None) -> None:
+                 end: float, dry_run: bool, stop: threading.Event, priority: int | None = None,
+                 reply_hold: float = 0.0) -> None:
         super().__init__(name="flocklab-command-ticker", daemon=True)
         self.schedule, self.outbox, self.link, self.clock = schedule, outbox, link, clock
         self.end, self.dry_run, self.stop, self.error = end, dry_run, stop, None
+        self.reply_hold = reply_hold
         self.failed = threading.Event()
         self.priority = priority
         self.priority_error: str | None = None
@@ -415,10 +450,13 @@ class _CommandTicker(threading.Thread):
                 self.schedule.release(now)
                 send = self.outbox.take(now)
                 if not self.dry_run:
-                    self.link.send_wheel_speeds(send)
+                    self.link.send_wheel_speeds(send, before_replies=self._hold_replies)
         except BaseException as exc:  # raised again by the loop, after every robot is stopped
             self.error = exc
             self.failed.set()
+
+    def _hold_replies(self) -> None:
+        self.outbox.wait_published(self.reply_hold)
 
 
 def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
@@ -472,7 +510,8 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
     ticker_stop = threading.Event()
     ticker = None if clock.simulated else _CommandTicker(command, outbox, parts.link, clock, end=end,
                                                          dry_run=settings.dry_run, stop=ticker_stop,
-                                                         priority=settings.ticker_priority)
+                                                         priority=settings.ticker_priority,
+                                                         reply_hold=settings.reply_hold)
     switch_interval = sys.getswitchinterval()
     opencv_threads = cv2.getNumThreads()
     conv = flock_metrics.ConvergenceTracker(settings.convergence_threshold)
@@ -525,6 +564,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
                             parts.link.wait_done(k, settings.deliver_timeout)
                     continue
                 vision.release(now)
+                outbox.hold()
                 if parts.on_vision is not None:
                     parts.on_vision(now)
                 frames, evs = cameras.read()
@@ -617,6 +657,7 @@ def run_loop(parts: LabParts, settings: LoopSettings, clock: Clock, *,
         stopped_by = f"error: {type(exc).__name__}: {exc}"
     finally:
         ticker_stop.set()
+        outbox.release()  # a vision tick that raised published nothing
         if ticker is not None and ticker.is_alive():
             ticker.join()  # the ticker's last command goes out before the stop
         sys.setswitchinterval(switch_interval)

@@ -34,7 +34,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -460,11 +460,13 @@ class Fleet:
         """The ports in fleet order."""
         return tuple(r.port for r in self.robots)
 
-    def send(self, v: ArrayLike, omega: ArrayLike) -> int:
+    def send(self, v: ArrayLike, omega: ArrayLike, *,
+             before_replies: Callable[[], object] | None = None) -> int:
         """Command every robot with unicycle velocities, shape ``(n,)`` each (m/s, rad/s).
 
         The wheel speeds come from :meth:`robots.model.KheperaModel.wheel_commands` with each
         robot's carried rounding error (see the module docstring for when it is cleared).
+        ``before_replies`` as in :meth:`send_wheel_speeds`.
 
         Returns
         -------
@@ -481,21 +483,36 @@ class Fleet:
             np.broadcast_to(np.asarray(omega, dtype=np.float64), (len(self),)),
             self._carry,
         )
-        tick = self._post(wheels)
+        tick = self._post(wheels, before_replies)
         self._carry = carry
         return tick
 
-    def send_wheel_speeds(self, wheels: ArrayLike) -> int:
+    def send_wheel_speeds(self, wheels: ArrayLike, *,
+                          before_replies: Callable[[], object] | None = None) -> int:
         """Command every robot with wheel speeds, shape ``(n, 2)`` (left, right), pulses per 10 ms.
 
-        Returns at once; each robot's thread sends its command. The previous tick's
+        Returns once every command is written (``config.write_ahead``) and the robots' threads
+        are woken to read the replies (and retry a command that got none); each robot's thread
+        sends its own command when nothing was written ahead. The previous tick's
         :class:`TickDelivery` is recorded first. Clears the carry of :meth:`send`.
+
+        Parameters
+        ----------
+        before_replies:
+            Called after the commands are written and before the robots' threads are woken:
+            the replies wait in the ports' buffers until it returns (the robots already run
+            their commands). A caller whose other threads compute with the interpreter lock
+            (the lab loop's vision tick) holds the replies back this way, so that the robots'
+            threads do not take the lock from it; the replies are read, and a lost command
+            retried, that much later, and the round trips (:class:`RobotHealth`,
+            :class:`TickDelivery`) count up to the read. Without ``write_ahead`` it is called
+            before the threads are woken to write.
         """
-        tick = self._post(wheels)
+        tick = self._post(wheels, before_replies)
         self._carry[:] = 0.0
         return tick
 
-    def _post(self, wheels: ArrayLike) -> int:
+    def _post(self, wheels: ArrayLike, before_replies: Callable[[], object] | None = None) -> int:
         array = np.asarray(wheels)
         if array.shape != (len(self), 2) or not np.issubdtype(array.dtype, np.integer):
             raise RobotConfigError(
@@ -519,8 +536,13 @@ class Fleet:
                     thread.robot.write_ahead_wheel_speeds(left, right)
                 except RobotError:
                     pass  # the robot's thread sends it and reports the failure
-        for thread, (left, right) in zip(self._threads, rows, strict=True):
-            thread.post(self._tick, left, right)
+        try:
+            if before_replies is not None:
+                before_replies()
+        finally:
+            if not self._halting:  # a halt requested meanwhile is the robots' next command
+                for thread, (left, right) in zip(self._threads, rows, strict=True):
+                    thread.post(self._tick, left, right)
         return self._tick
 
     def wait_done(self, tick: int, timeout: float) -> NDArray[np.bool_]:

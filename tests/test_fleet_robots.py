@@ -238,6 +238,41 @@ def test_halt_stops_everyone_and_refuses_more(emulators: EmulatorFleet) -> None:
         fleet.close()
 
 
+def test_replies_wait_for_before_replies_while_the_commands_are_already_out(emulators: EmulatorFleet) -> None:
+    n = len(emulators)
+    seen: dict[str, object] = {}
+    with Fleet(emulators.paths, CONFIG) as fleet:
+        marks = [e.mark() for e in emulators]
+        confirmed = [h.commands_confirmed for h in fleet.health()]
+
+        def hold() -> None:
+            # every robot has its command (the ticker's write); no robot's thread has read a reply
+            seen["received"] = [
+                e.wait_for(lambda r: r.letter == "D" and r.args == (7, -7), 10.0, since=m) is not None
+                for e, m in zip(emulators, marks, strict=True)
+            ]
+            time.sleep(0.05)  # the replies are in the ports' buffers by now
+            seen["confirmed"] = [h.commands_confirmed for h in fleet.health()]
+
+        tick = fleet.send_wheel_speeds(np.tile([7, -7], (n, 1)), before_replies=hold)
+        assert seen["received"] == [True] * n
+        assert seen["confirmed"] == confirmed
+        assert fleet.wait_done(tick, 5.0).all()  # read after the hold, no retry needed
+        assert all(h.retries == 0 for h in fleet.health())
+
+
+def test_a_halt_during_before_replies_is_the_last_command(emulators: EmulatorFleet) -> None:
+    n = len(emulators)
+    fleet = Fleet(emulators.paths, CONFIG)
+    try:
+        report: list[object] = []
+        fleet.send_wheel_speeds(np.full((n, 2), 5), before_replies=lambda: report.append(fleet.halt()))
+        assert report[0].all_confirmed  # type: ignore[attr-defined]
+        assert all(d_args(e)[-1] == (0, 0) for e in emulators)
+    finally:
+        fleet.close()
+
+
 def test_a_missing_port_fails_the_fleet_naming_it(emulators: EmulatorFleet) -> None:
     ports = [*emulators.paths[:2], "/dev/does-not-exist"]
     with pytest.raises(PortError, match="/dev/does-not-exist"):

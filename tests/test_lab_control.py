@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+import threading
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -13,7 +16,7 @@ from control.local_view import sense
 from control.params import NSBParams
 from control.vehicles import Unicycle
 from flocklab.lab_control import ControlInput, LocalControl
-from flocklab.loop import LoopSettings
+from flocklab.loop import LoopSettings, _Outbox
 from recordings.from_control import local_views_payload
 from robots.model import KheperaModel
 
@@ -64,3 +67,25 @@ def test_local_views_refuse_the_r_graph_of_other_positions() -> None:
 def test_loop_settings_name_a_bad_field(field: str) -> None:
     with pytest.raises(ValueError, match=field):
         LoopSettings(robot_ids=(1,), **{field: 0})
+
+
+@pytest.mark.parametrize("hold", [-0.01, 0.08, math.nan])
+def test_loop_settings_refuse_a_reply_hold_past_the_command_period(hold: float) -> None:
+    with pytest.raises(ValueError, match="reply_hold"):
+        LoopSettings(robot_ids=(1,), command_period=0.08, reply_hold=hold)
+
+
+def test_the_command_tick_holds_the_replies_until_the_vision_tick_publishes() -> None:
+    outbox = _Outbox(2, stale_after=0.25)
+    outbox.hold()  # a vision tick is released
+    done = threading.Event()
+    waiter = threading.Thread(target=lambda: (outbox.wait_published(30.0), done.set()))
+    waiter.start()
+    try:
+        assert not done.wait(0.2)
+        outbox.publish(np.zeros((2, 2), dtype=np.int64), np.ones(2, dtype=bool), np.zeros(2), 0.0)
+        assert done.wait(10.0)
+    finally:
+        outbox.release()
+        waiter.join(10.0)
+    outbox.wait_published(30.0)  # no vision tick computing: at once (else this test takes 30 s)
