@@ -49,7 +49,7 @@ import numpy as np
 
 from flocklab import scenario as scen
 from flocklab.demo_world import DemoFault, DemoLayout, DemoWorld, demo_layout
-from robots.realtime import nice_threads, realtime_threads
+from robots.realtime import nice_threads, realtime_threads, share_one_processor
 from robots.responder import Received
 from vision.degrade import Degradations
 from vision.frames import Frame
@@ -141,7 +141,7 @@ def _world_main(scenario: scen.Scenario, faults: tuple[DemoFault, ...], degradat
                 frames_out.send((k, entries, time.monotonic() - start, xy, theta, time.perf_counter() - t_render))
             elif msg[0] == "priority":
                 robots = [t for t in threading.enumerate() if t.name.startswith("khepera-emulator-")]
-                why = realtime_threads(robots, msg[1])
+                why = realtime_threads(robots, msg[1]) or share_one_processor(robots)
                 if why is None and msg[2] is not None:
                     why = nice_threads([0], msg[2])  # the renderer, this thread
                 ctrl.send(("priority", why))
@@ -184,8 +184,11 @@ class WorldProcess:
         Seconds to wait for the world to come up (a fresh interpreter imports numpy and OpenCV).
     robot_priority:
         Run the emulated robots' serving threads on ``SCHED_FIFO`` at this priority (they stand
-        in for robots with processors of their own, which the lab's load does not slow down);
-        ``None``: the ordinary policy. :attr:`priority_error` says why when the system refused.
+        in for robots with processors of their own, which the lab's load does not slow down), all on
+        one processor where the machine has more (:func:`robots.realtime.share_one_processor`:
+        woken together by a command tick, each on the processor it last ran on, they took it from
+        the lab's vision tick while another idled); ``None``: the ordinary policy.
+        :attr:`priority_error` says why when the system refused.
     render_nice:
         With ``robot_priority``, run the renderer's thread at this nice value: the thread that holds
         the world's interpreter lock while it renders then waits little for a processor on a busy
@@ -316,7 +319,7 @@ class WorldProcess:
 
     def robots_realtime(self, priority: int, render_nice: int | None = None) -> str | None:
         """Put the emulated robots' serving threads on ``SCHED_FIFO`` at ``priority`` (they stand in
-        for robots with processors of their own), and the renderer at nice value ``render_nice``
+        for robots with processors of their own) on one processor, and the renderer at nice value ``render_nice``
         when given; ``None``, or why not."""
         if self.dead is not None:
             raise WorldProcessError(self.dead)

@@ -6,6 +6,11 @@ serving thread reading it. These threads sleep almost all the time, so they take
 others. It needs the ``CAP_SYS_NICE`` capability (or an ``rtprio`` limit); without it the threads
 keep the ordinary policy and the caller is told why.
 
+A woken ``SCHED_FIFO`` thread takes the processor it last ran on, even from an ordinary thread
+that is computing there while another processor idles. Many such threads that wake together (a
+fleet of emulated robots answering one command tick) are best kept on one processor
+(:func:`share_one_processor`): their burst then leaves the others to the computing threads.
+
 A thread that computes for milliseconds at a time (a vision tick, a renderer) must not be on
 ``SCHED_FIFO``: while it runs it keeps ordinary threads off its processor, the kernel's own
 workers among them, and those move the bytes written to a pseudo-terminal (or a USB serial
@@ -70,4 +75,29 @@ def nice_threads(threads: Iterable[threading.Thread | int], nice: int) -> str | 
             os.setpriority(os.PRIO_PROCESS, tid or threading.get_native_id(), nice)
         except (PermissionError, ProcessLookupError, OSError) as exc:
             return f"nice {nice}: {type(exc).__name__}: {exc}"
+    return None
+
+
+def share_one_processor(threads: Iterable[threading.Thread | int]) -> str | None:
+    """Run every thread (a started :class:`threading.Thread`, or a native thread id; 0 is the
+    calling thread) on one processor: the last that the calling process may use. Nothing changes
+    where it may use only one.
+
+    Returns
+    -------
+    ``None`` when every thread was placed (or there was one processor), else why not.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return "processor affinity: not available on this system"
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < 2:
+        return None
+    for thread in threads:
+        tid = thread if isinstance(thread, int) else thread.native_id
+        if tid is None:
+            continue  # not started
+        try:
+            os.sched_setaffinity(tid, {allowed[-1]})
+        except (PermissionError, ProcessLookupError, OSError) as exc:
+            return f"processor affinity: {type(exc).__name__}: {exc}"
     return None

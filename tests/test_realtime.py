@@ -10,7 +10,7 @@ import tty
 
 import pytest
 
-from robots.realtime import nice_threads, thread_nice
+from robots.realtime import nice_threads, share_one_processor, thread_nice
 from robots.transport import Transport
 
 
@@ -40,6 +40,33 @@ def test_nice_threads_sets_one_thread_and_leaves_the_caller():
 
 def test_nice_threads_refuses_a_value_out_of_range():
     assert "not in -20..19" in (nice_threads([0], 25) or "")
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="no processor affinity on this system")
+def test_share_one_processor_puts_the_threads_on_the_last_allowed_one_and_leaves_the_caller():
+    allowed = os.sched_getaffinity(0)
+    seen: list[set[int]] = []
+    ready, done = threading.Event(), threading.Event()
+
+    def worker() -> None:
+        ready.set()
+        done.wait(5.0)
+        seen.append(os.sched_getaffinity(0))
+
+    threads = [threading.Thread(target=worker) for _ in range(3)]
+    for t in threads:
+        t.start()
+    try:
+        for _ in threads:
+            ready.wait(5.0)
+        assert share_one_processor(threads) is None
+    finally:
+        done.set()
+        for t in threads:
+            t.join(5.0)
+    expected = {max(allowed)} if len(allowed) > 1 else allowed
+    assert seen == [expected] * 3
+    assert os.sched_getaffinity(0) == allowed
 
 
 @pytest.fixture
