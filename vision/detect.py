@@ -54,7 +54,7 @@ ring or a ragged blob).
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -195,7 +195,14 @@ _MASK_SAT_FACTOR = 0.6
 _HUE_HALF_TURN = ((np.arange(256) + 90) % 180).astype(np.uint8)
 # Offsets (row, column) of a 5x5 window.
 _OFF5 = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij"), axis=-1).reshape(-1, 2)
-_OFF3 = np.stack(np.meshgrid(np.arange(-1, 2), np.arange(-1, 2), indexing="ij"), axis=-1).reshape(-1, 2)
+
+
+@functools.lru_cache(maxsize=8)
+def _window5(width: int) -> np.ndarray:
+    """``(25,)`` flat offsets of a 5x5 window's pixels (row by row) in an image ``width`` pixels wide."""
+    at = _OFF5[:, 0] * width + _OFF5[:, 1]
+    at.flags.writeable = False
+    return at
 
 
 def _clamp(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -226,12 +233,13 @@ def _gain_op(gains: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray 
     return lut, matrix if np.array_equal(cv2.transform(_LEVELS, matrix), cv2.LUT(_LEVELS, lut)) else None
 
 
-def _balanced(image: np.ndarray, gains: np.ndarray | None) -> np.ndarray:
-    """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None)."""
+def _balanced(image: np.ndarray, gains: np.ndarray | None, *, out: np.ndarray | None = None) -> np.ndarray:
+    """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None), into
+    ``out`` when given (which may be ``image`` itself)."""
     if gains is None:
         return image
     lut, matrix = _gain_op(tuple(float(g) for g in np.asarray(gains).reshape(3)))
-    return cv2.LUT(image, lut) if matrix is None else cv2.transform(image, matrix)
+    return cv2.LUT(image, lut, dst=out) if matrix is None else cv2.transform(image, matrix, dst=out)
 
 
 def colour_mask(
@@ -539,6 +547,17 @@ def _row_numbers(p: int, width: int) -> np.ndarray:
     return rows
 
 
+#: Moments of a patch's row or column sums: their sum, first and second moments over the
+#: patch's pixel positions (integers: the sums of integer weights are exact in any order).
+@functools.lru_cache(maxsize=4)
+def _moment_basis(p: int) -> np.ndarray:
+    """``(p, 3) float64`` columns 1, i, i^2 over the positions i of a patch's rows or columns."""
+    grid = np.arange(p, dtype=np.float64)
+    basis = np.column_stack([np.ones(p), grid, grid * grid])
+    basis.flags.writeable = False
+    return basis
+
+
 def refine(
     image: np.ndarray, targets: np.ndarray, table: ColourTable, config: DetectConfig, gains: np.ndarray | None = None
 ) -> Blobs:
@@ -561,22 +580,68 @@ def refine(
     The :class:`Blobs` found, at most one per target, duplicates (one blob found from two
     targets) removed.
     """
-    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
-    targets = targets[np.all(np.isfinite(targets), axis=1)]
+    return refine_frames([image], [targets], table, config, [gains])[0]
+
+
+def refine_frames(
+    images: Sequence[np.ndarray],
+    targets: Sequence[np.ndarray],
+    table: ColourTable,
+    config: DetectConfig,
+    gains: Sequence[np.ndarray | None],
+) -> list[Blobs]:
+    """:func:`refine` of several frames (e.g. one per camera) at once: their patches share one
+    mosaic, so the fixed cost of the pass is paid once (the same blobs as one :func:`refine` per
+    frame, bit for bit).
+
+    Parameters
+    ----------
+    images, targets, gains:
+        One ``(H, W, 3)`` BGR uint8 frame, its ``(K, 2)`` pixel targets and its white-balance
+        gains (or None) per frame.
+    table, config:
+        The colour classes and the detection settings.
+
+    Returns
+    -------
+    One :class:`Blobs` per frame, in the order of ``images``.
+    """
     p = config.patch_px
-    h, w = image.shape[:2]
-    if targets.shape[0] == 0 or h < p or w < p:
-        return Blobs(colour_names=table.names)
-    ox = _clamp(np.rint(targets[:, 0]).astype(np.int64) - p // 2, 0, w - p)
-    oy = _clamp(np.rint(targets[:, 1]).astype(np.int64) - p // 2, 0, h - p)
-    k = targets.shape[0]
+    empty = [Blobs(colour_names=table.names) for _ in images]
+    parts = []
+    for f, (image, t) in enumerate(zip(images, targets, strict=True)):
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise VisionError(f"refine: expected (H, W, 3) uint8 BGR images, got {image.shape} {image.dtype}")
+        t = np.asarray(t, dtype=np.float64).reshape(-1, 2)
+        if not np.isfinite(t).all():
+            t = t[np.all(np.isfinite(t), axis=1)]
+        h, w = image.shape[:2]
+        if t.shape[0] and h >= p and w >= p:
+            parts.append((f, image, t))
+    if not parts:
+        return empty
+    k = sum(t.shape[0] for _, _, t in parts)
     # The patches side by side in one wide mosaic (OpenCV's cost is per row: keep rows long).
     # One slice copy per patch costs less than any strided gather of them all.
     patches = np.empty((p, k, p, 3), np.uint8)
-    for i, (x, y) in enumerate(zip(ox.tolist(), oy.tolist(), strict=True)):
-        patches[:, i] = image[y : y + p, x : x + p]
+    origin = np.empty((k, 2), np.int64)  # (x, y) of each patch's top-left pixel in its frame
+    frame_of = np.empty(k, np.int64)
+    start = 0
+    for f, image, t in parts:
+        h, w = image.shape[:2]
+        end = start + t.shape[0]
+        o = np.minimum(np.maximum(np.rint(t).astype(np.int64) - p // 2, 0), (w - p, h - p))
+        origin[start:end] = o
+        frame_of[start:end] = f
+        for i, (x, y) in enumerate(o.tolist(), start):
+            patches[:, i] = image[y : y + p, x : x + p]
+        if gains[f] is not None:
+            part = patches[:, start:end].reshape(p, (end - start) * p, 3)
+            _balanced(part, gains[f], out=part)
+        start = end
+    targets_all = np.concatenate([t for _, _, t in parts])
     mosaic = patches.reshape(p, k * p, 3)
-    hsv = cv2.cvtColor(_balanced(mosaic, gains), cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(mosaic, cv2.COLOR_BGR2HSV)
     mask, chroma8 = _mask_and_chroma(hsv, table, config)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
     # 16-bit labels (cheaper to compare) when there cannot be 65 535 components: at most one
@@ -584,8 +649,9 @@ def refine(
     few = (p + 1) * (k * p + 1) // 4 < 65535
     n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_16U if few else cv2.CV_32S)
     if n <= 1:
-        return Blobs(colour_names=table.names)
+        return empty
     lab3 = labels.reshape(p, k, p)  # (row, patch, column) view of the wide mosaic
+    flat = labels.reshape(-1)
     border = np.zeros(n, dtype=bool)
     for edge in (lab3[0], lab3[-1], lab3[:, :, 1], lab3[:, :, -1]):
         border[edge] = True
@@ -594,11 +660,9 @@ def refine(
     # In each patch, the component under the target, else the one with the labelled pixel
     # nearest the target (outside the components that touch the patch's border).
     ar = np.arange(k)
-    tu = targets[:, 0] - ox
-    tv = targets[:, 1] - oy
-    rows = _clamp(np.rint(tv).astype(np.int64), 0, p - 1)
-    cols = _clamp(np.rint(tu).astype(np.int64), 0, p - 1)
-    chosen = lab3[rows, ar, cols].astype(np.int64)
+    local = targets_all - origin  # (u, v) of each target in its patch
+    rc = np.minimum(np.maximum(np.rint(local).astype(np.int64), 0), p - 1)
+    chosen = flat[rc[:, 1] * (k * p) + ar * p + rc[:, 0]].astype(np.int64)
     # A fragment of a few pixels (the hue split leaves some at a disc's rim) is never what a
     # target points at: its patch looks further, like a target on the background.
     under = (lab3 == chosen.astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
@@ -607,8 +671,9 @@ def refine(
     miss = np.flatnonzero(border[chosen] | (pixels < fragment))
     if miss.size:
         grid = np.arange(p, dtype=np.float32)
-        dx2 = np.square(grid[None, :] - tu[miss, None].astype(np.float32))
-        dy2 = np.square(grid[None, :] - tv[miss, None].astype(np.float32))
+        lm = local[miss].astype(np.float32)
+        dx2 = np.square(grid[None, :] - lm[:, :1])
+        dy2 = np.square(grid[None, :] - lm[:, 1:])
         sub = lab3[:, miss, :]
         # (Components never cross patches: the sizes within these patches are their sizes.)
         skip = border | (np.bincount(sub.ravel(), minlength=n) < fragment)
@@ -620,18 +685,21 @@ def refine(
     found = chosen > 0
 
     # Moments of each chosen component, weighted by chroma within its mask dilated by one pixel.
-    none = np.iinfo(labels.dtype).max  # the label of no component
+    none = 65535 if few else 2**31 - 1  # the label of no component
     own8 = (lab3 == np.where(found, chosen, none).astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
     grown8 = cv2.dilate(own8, _KERNEL_3X3)
     floor8 = int(round(config.floor_chroma * 255))
     wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8)  # (row, patch x column), 0..255
-    # Sums over each patch's rows and columns, then the moments from them, in integers (exact
-    # whatever their order: 8-bit weights, 16-bit weights times rows).
-    col_w = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).astype(np.float64)  # (patch, column)
-    row_w = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(p, k).T.astype(np.float64)
+    # Sums over each patch's columns (of w and of w y) and rows (of w), then the moments from
+    # them, all integers (exact whatever their order: 8-bit weights, 16-bit weights times rows).
     wy = cv2.multiply(wgt, _row_numbers(p, 1 << max(12, (k * p - 1).bit_length()))[:, : k * p], dtype=cv2.CV_16U)
-    col_wy = cv2.reduce(wy, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # sum of w y
-    sw = col_w.sum(axis=1)
+    sums = np.empty((3, k, p))
+    sums[0] = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p)  # (patch, column): w
+    sums[1] = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(p, k).T  # (patch, row): w
+    sums[2] = cv2.reduce(wy, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # (patch, column): w y
+    # m[s, i, j]: sum over patch i of the weights of sums[s] times 1, x (or y), x^2 (or y^2).
+    m = np.matmul(sums, _moment_basis(p))
+    sw = m[0, :, 0]
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it
     # (a dark top lets blends of disc and top pass, a light one does not).
@@ -641,34 +709,33 @@ def refine(
     area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
     ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
     sw = np.where(ok, sw, 1.0)
-    grid = np.arange(p, dtype=np.float64)
-    grid2 = np.square(grid)
-    # Explicit sums rather than matrix products: BLAS threads stall under load.
-    mx = (col_w * grid).sum(axis=1) / sw
-    my = (row_w * grid).sum(axis=1) / sw
-    cxx = np.maximum((col_w * grid2).sum(axis=1) / sw - mx * mx, 0.0)
-    cyy = np.maximum((row_w * grid2).sum(axis=1) / sw - my * my, 0.0)
-    cxy = (col_wy * grid).sum(axis=1) / sw - mx * my
+    # (mx, my), (mean of x^2, of y^2), mean of x y
+    mean = m[:2, :, 1] / sw
+    mean2 = m[:2, :, 2] / sw
+    mx, my = mean
+    cxx, cyy = np.maximum(mean2 - mean * mean, 0.0)
+    cxy = m[2, :, 1] / sw - mx * my
     # Colour: mean hue, saturation and value of the blob's pixels in a 5x5 window at its centroid
     # (hue as the mean difference to the window's first blob pixel, wrapped to half a turn).
-    wr = _clamp(np.rint(my).astype(np.int64), 2, p - 3)[:, None] + _OFF5[None, :, 0]
-    wc = _clamp(np.rint(mx).astype(np.int64), 2, p - 3)[:, None] + _OFF5[None, :, 1]
-    col_idx = ar[:, None] * p + wc
-    inside = own8[wr, col_idx].astype(bool)
+    centre = np.minimum(np.maximum(np.rint(mean).astype(np.int64), 2), p - 3)
+    at = (centre[1] * (k * p) + ar * p + centre[0])[:, None] + _window5(k * p)[None, :]  # (patch, window pixel)
+    inside = own8.reshape(-1)[at].view(bool)
     n_in = np.maximum(inside.sum(axis=1), 1)
-    hsv_w = hsv[wr, col_idx]  # (patch, window pixel, channel)
+    hsv_w = hsv.reshape(-1, 3)[at]  # (patch, window pixel, channel)
     hue_w = hsv_w[:, :, 0].astype(np.int16)
     ref_hue = hue_w[ar, np.argmax(inside, axis=1)]
     dh = (hue_w - ref_hue[:, None] + 90) % 180 - 90
     mean_dh = np.where(inside, dh, 0).sum(axis=1) / n_in
     sat = np.where(inside, hsv_w[:, :, 1], 0).sum(axis=1) / (255.0 * n_in)
     val = np.where(inside, hsv_w[:, :, 2], 0).sum(axis=1) / (255.0 * n_in)
-    uv = np.column_stack([mx + ox, my + oy])
-    # One blob seen from two targets: keep one copy.
+    uv = np.column_stack([mx, my]) + origin
+    # One blob seen from two targets of one frame: keep one copy.
     keep = ok.copy()
     if k > 1:
         d2 = np.square(uv[:, None, 0] - uv[None, :, 0]) + np.square(uv[:, None, 1] - uv[None, :, 1])
         dup = (d2 < 1.0) & ok[:, None] & ok[None, :] & (ar[:, None] < ar[None, :])  # j copies an earlier i
+        if len(parts) > 1:
+            dup &= frame_of[:, None] == frame_of[None, :]
         keep &= ~dup.any(axis=0)
     uv, area = uv[keep], area[keep]
     cxx, cyy, cxy = cxx[keep], cyy[keep], cxy[keep]
@@ -681,7 +748,15 @@ def refine(
     roundness = np.sqrt(l2 / np.maximum(l1, 1e-12))
     fill = area / np.maximum(4 * np.pi * np.sqrt(l1 * l2), 1e-12)
     colour = table.classify(hue, sat, val, blend=_MASK_SAT_FACTOR)
-    return Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
+    if len(parts) == 1:
+        empty[parts[0][0]] = Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
+        return empty
+    bounds = np.searchsorted(frame_of[keep], np.arange(len(images) + 1))
+    for f in range(len(images)):
+        s = slice(bounds[f], bounds[f + 1])
+        if s.start < s.stop:
+            empty[f] = Blobs(uv[s], area[s], colour[s], hue[s], sat[s], val[s], roundness[s], fill[s], table.names)
+    return empty
 
 
 

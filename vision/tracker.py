@@ -39,7 +39,16 @@ import numpy as np
 
 from calibration.camera import CameraModel
 from calibration.white_balance import frame_gains, neutral_gains
-from vision.detect import Blobs, ColourTable, DetectConfig, detect, find_candidates, refine, search_candidates
+from vision.detect import (
+    Blobs,
+    ColourTable,
+    DetectConfig,
+    detect,
+    find_candidates,
+    refine,
+    refine_frames,
+    search_candidates,
+)
 from vision.errors import VisionError
 from vision.frames import Frame
 from vision.geometry import PlaneMap, poses_from_plane
@@ -51,6 +60,9 @@ from vision.tracks import Measurements, TrackingConfig, TrackTable
 if TYPE_CHECKING:
     from vision.sources import FrameSource
 
+
+#: A camera's predicted pixels (:meth:`Tracker._predicted_pixels`) and the blobs of its windows.
+_Windows = tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], Blobs]
 
 #: Directions (degrees from the robot's heading) in which its top is sampled for the white balance.
 _TOP_ANGLES_DEG = (90.0, 135.0, 180.0, 225.0, 270.0)
@@ -344,13 +356,27 @@ class Tracker:
 
     def _run_cameras(self, work: list[tuple[int, Frame]], full: bool) -> list[tuple[Blobs, Markers, bool, int]]:
         """:meth:`_camera_tick` of each ``(camera, frame)``: the first in this thread, the others in
-        the worker threads when ``config.threads`` (OpenCV releases the GIL)."""
+        the worker threads when ``config.threads`` (OpenCV releases the GIL).
+
+        In one thread, the windows of every camera are measured in one refine pass (its fixed
+        cost paid once a tick, not once a camera; the same blobs as a pass per camera).
+        """
         if not self.config.threads or len(work) < 2:
-            return [self._camera_tick(c, f, full) for c, f in work]
+            gains = [self._gains_for(c, f) for c, f in work]
+            if full:
+                return [self._camera_tick(c, f, full, g) for (c, f), g in zip(work, gains, strict=True)]
+            plans = [self._predicted_pixels(c, f.timestamp) for c, f in work]
+            windows = refine_frames(
+                [f.image for _, f in work], [p[0] for p in plans], self.table, self.window_config, gains
+            )
+            return [
+                self._camera_tick(c, f, full, g, (p, w))
+                for (c, f), g, p, w in zip(work, gains, plans, windows, strict=True)
+            ]
         if self._pool is None:
             self._pool = ThreadPoolExecutor(len(self.cameras) - 1, thread_name_prefix="tracker")
-        later = [self._pool.submit(self._camera_tick, c, f, full) for c, f in work[1:]]
-        first = self._camera_tick(*work[0], full)
+        later = [self._pool.submit(self._camera_tick, c, f, full, self._gains_for(c, f)) for c, f in work[1:]]
+        first = self._camera_tick(*work[0], full, self._gains_for(*work[0]))
         return [first] + [f.result() for f in later]
 
     def close(self) -> None:
@@ -369,16 +395,22 @@ class Tracker:
         """Whole-frame detection is needed: nothing is tracked."""
         return not self.tracks.alive.any()
 
-    def _camera_tick(self, c: int, frame: Frame, full: bool) -> tuple[Blobs, Markers, bool, int]:
-        """Detect, identify and map one camera's frame.
+    def _gains_for(self, c: int, frame: Frame) -> np.ndarray:
+        """Camera ``c``'s white-balance gains (from ``frame``'s most neutral pixels at its first)."""
+        gains = self._gains[c]
+        if gains is None:
+            gains = self._gains[c] = frame_gains(frame.image)
+        return gains
+
+    def _camera_tick(
+        self, c: int, frame: Frame, full: bool, gains: np.ndarray, windows: _Windows | None = None
+    ) -> tuple[Blobs, Markers, bool, int]:
+        """Detect, identify and map one camera's frame with the white balance ``gains``.
 
         Returns the blobs, the markers, whether the whole frame was searched and how many
         regions were (see :meth:`_detect`).
         """
-        gains = self._gains[c]
-        if gains is None:
-            gains = self._gains[c] = frame_gains(frame.image)
-        blobs, found, full, regions = self._detect(c, frame, full, gains)
+        blobs, found, full, regions = self._detect(c, frame, full, gains, windows)
         if self._tick % self.config.white_balance_every == 0:
             self._gains[c] = self._top_gains(frame.image, found)
         return blobs, found, full, regions
@@ -411,13 +443,17 @@ class Tracker:
                 return neutral_gains(samples.reshape(-1, 1, 3), fraction=0.5)
         return frame_gains(image)
 
-    def _detect(self, c: int, frame: Frame, full: bool, gains: np.ndarray) -> tuple[Blobs, Markers, bool, int]:
+    def _detect(
+        self, c: int, frame: Frame, full: bool, gains: np.ndarray, windows: _Windows | None = None
+    ) -> tuple[Blobs, Markers, bool, int]:
         """:meth:`_camera_tick`'s detection and identification with the white balance ``gains``.
 
         Unless ``full``: windows around the predicted discs; then, at full resolution, regions
         around the blobs of the coarse search that no measured blob nor clutter explains, and
         around the robots the camera saw at the previous tick that the windows missed (as far as
         their motion gate reaches); the whole frame only when such a robot is still not found.
+        ``windows``: the predicted pixels (:meth:`_predicted_pixels`) and the blobs of their
+        windows, when the caller has measured them already.
         """
         plane = self.planes[c]
         image = frame.image
@@ -425,8 +461,12 @@ class Tracker:
         if not full:
             fresh = self._tick - self._clutter_tick[c] < self.config.clutter_every
             self._clutter[c], self._clutter_tick[c] = self._clutter[c][fresh], self._clutter_tick[c][fresh]
-            targets, expected, expected_uv, gate_px = self._predicted_pixels(c, frame.timestamp)
-            blobs = detect(image, self.table, self.window_config, targets=targets, gains=gains)
+            if windows is None:
+                plan = self._predicted_pixels(c, frame.timestamp)
+                blobs = detect(image, self.table, self.window_config, targets=plan[0], gains=gains)
+            else:
+                plan, blobs = windows
+            _, expected, expected_uv, gate_px = plan
             found = self.identifier.identify(blobs, plane)
             known = np.concatenate([blobs.uv, self._clutter[c]])
             unexplained = search[_far_from(search, known, self._explained_px)]
