@@ -527,16 +527,46 @@ def search_candidates(
     -------
     ``(K, 2)`` centres of the blobs' bounding boxes, full-resolution pixels.
     """
+    return search_frames([image], table, config, downscale, [gains])[0]
+
+
+def search_frames(
+    images: Sequence[np.ndarray],
+    table: ColourTable,
+    config: DetectConfig,
+    downscale: int,
+    gains: Sequence[np.ndarray | None],
+) -> list[np.ndarray]:
+    """:func:`search_candidates` of several frames (e.g. one per camera) at once: their
+    downscaled frames are stacked (a zero row between them) and searched as one, so the fixed
+    cost is paid once (the same centres as one search per frame, in the same order).
+
+    Returns
+    -------
+    One ``(K, 2)`` array of centres (full-resolution pixels) per frame.
+    """
     s = int(downscale)
-    h, w = image.shape[:2]
-    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_NEAREST_EXACT)
-    hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
+    sizes = [(img.shape[1] // s, img.shape[0] // s) for img in images]
+    top = np.cumsum([0] + [sh + 1 for _, sh in sizes])  # first row of each frame in the stack
+    stack = np.zeros((int(top[-1]) - 1, max(sw for sw, _ in sizes), 3), np.uint8)
+    for image, (sw, sh), y0, g in zip(images, sizes, top[:-1].tolist(), gains, strict=True):
+        band = stack[y0 : y0 + sh, :sw]
+        cv2.resize(image, (sw, sh), dst=band, interpolation=cv2.INTER_NEAREST_EXACT)
+        if g is not None:
+            _balanced(band, g, out=band)
+    hsv = cv2.cvtColor(stack, cv2.COLOR_BGR2HSV)
     mask = _bright_and_coloured(hsv, table, config)[0]
     lo, hi = _contour_boxes(mask)
-    sh, sw = mask.shape
-    inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
+    frame = np.searchsorted(top, lo[:, 1], side="right") - 1  # the frame of each box (zero rows between)
+    y0 = top[frame]
+    sw = np.array([w for w, _ in sizes])[frame]
+    sh = np.array([h for _, h in sizes])[frame]
+    inside = (lo[:, 0] > 0) & (lo[:, 1] > y0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < y0 + sh - 1)
     keep = inside & (np.prod(hi - lo + 1, axis=1) >= _SEARCH_MIN_AREA)
-    return (lo[keep] + hi[keep]) / 2.0 * s + s // 2  # pixel i of the small frame is s i + s // 2
+    lo[:, 1] -= y0
+    hi[:, 1] -= y0
+    centre = (lo + hi) / 2.0 * s + s // 2  # pixel i of the small frame is s i + s // 2
+    return [centre[keep & (frame == f)] for f in range(len(images))]
 
 
 @functools.lru_cache(maxsize=4)

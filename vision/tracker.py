@@ -48,6 +48,7 @@ from vision.detect import (
     refine,
     refine_frames,
     search_candidates,
+    search_frames,
 )
 from vision.errors import VisionError
 from vision.frames import Frame
@@ -358,20 +359,24 @@ class Tracker:
         """:meth:`_camera_tick` of each ``(camera, frame)``: the first in this thread, the others in
         the worker threads when ``config.threads`` (OpenCV releases the GIL).
 
-        In one thread, the windows of every camera are measured in one refine pass (its fixed
-        cost paid once a tick, not once a camera; the same blobs as a pass per camera).
+        In one thread, every camera's coarse search runs in one pass, and so does the refine pass
+        over every camera's windows (their fixed costs paid once a tick, not once a camera; the
+        same results as a pass per camera).
         """
         if not self.config.threads or len(work) < 2:
             gains = [self._gains_for(c, f) for c, f in work]
+            images = [f.image for _, f in work]
+            searches = search_frames(images, self.table, self.find_config, self.search_step, gains)
             if full:
-                return [self._camera_tick(c, f, full, g) for (c, f), g in zip(work, gains, strict=True)]
+                return [
+                    self._camera_tick(c, f, full, g, s)
+                    for (c, f), g, s in zip(work, gains, searches, strict=True)
+                ]
             plans = [self._predicted_pixels(c, f.timestamp) for c, f in work]
-            windows = refine_frames(
-                [f.image for _, f in work], [p[0] for p in plans], self.table, self.window_config, gains
-            )
+            windows = refine_frames(images, [p[0] for p in plans], self.table, self.window_config, gains)
             return [
-                self._camera_tick(c, f, full, g, (p, w))
-                for (c, f), g, p, w in zip(work, gains, plans, windows, strict=True)
+                self._camera_tick(c, f, full, g, s, (p, w))
+                for (c, f), g, s, p, w in zip(work, gains, searches, plans, windows, strict=True)
             ]
         if self._pool is None:
             self._pool = ThreadPoolExecutor(len(self.cameras) - 1, thread_name_prefix="tracker")
@@ -403,14 +408,20 @@ class Tracker:
         return gains
 
     def _camera_tick(
-        self, c: int, frame: Frame, full: bool, gains: np.ndarray, windows: _Windows | None = None
+        self,
+        c: int,
+        frame: Frame,
+        full: bool,
+        gains: np.ndarray,
+        search: np.ndarray | None = None,
+        windows: _Windows | None = None,
     ) -> tuple[Blobs, Markers, bool, int]:
         """Detect, identify and map one camera's frame with the white balance ``gains``.
 
         Returns the blobs, the markers, whether the whole frame was searched and how many
-        regions were (see :meth:`_detect`).
+        regions were (see :meth:`_detect`, and there for ``search`` and ``windows``).
         """
-        blobs, found, full, regions = self._detect(c, frame, full, gains, windows)
+        blobs, found, full, regions = self._detect(c, frame, full, gains, search, windows)
         if self._tick % self.config.white_balance_every == 0:
             self._gains[c] = self._top_gains(frame.image, found)
         return blobs, found, full, regions
@@ -444,7 +455,13 @@ class Tracker:
         return frame_gains(image)
 
     def _detect(
-        self, c: int, frame: Frame, full: bool, gains: np.ndarray, windows: _Windows | None = None
+        self,
+        c: int,
+        frame: Frame,
+        full: bool,
+        gains: np.ndarray,
+        search: np.ndarray | None = None,
+        windows: _Windows | None = None,
     ) -> tuple[Blobs, Markers, bool, int]:
         """:meth:`_camera_tick`'s detection and identification with the white balance ``gains``.
 
@@ -452,12 +469,14 @@ class Tracker:
         around the blobs of the coarse search that no measured blob nor clutter explains, and
         around the robots the camera saw at the previous tick that the windows missed (as far as
         their motion gate reaches); the whole frame only when such a robot is still not found.
-        ``windows``: the predicted pixels (:meth:`_predicted_pixels`) and the blobs of their
-        windows, when the caller has measured them already.
+        ``search`` (the frame's :func:`~vision.detect.search_candidates`) and ``windows`` (the
+        predicted pixels of :meth:`_predicted_pixels` and the blobs of their windows): when the
+        caller has measured them already.
         """
         plane = self.planes[c]
         image = frame.image
-        search = search_candidates(image, self.table, self.find_config, self.search_step, gains)
+        if search is None:
+            search = search_candidates(image, self.table, self.find_config, self.search_step, gains)
         if not full:
             fresh = self._tick - self._clutter_tick[c] < self.config.clutter_every
             self._clutter[c], self._clutter_tick[c] = self._clutter[c][fresh], self._clutter_tick[c][fresh]
