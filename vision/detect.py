@@ -570,15 +570,13 @@ def search_frames(
 
 
 @functools.lru_cache(maxsize=4)
-def _row_numbers(p: int, width: int) -> np.ndarray:
-    """``(p, width) uint8``: each pixel's row (for the patches' moments; sliced to the mosaic's width)."""
-    rows = np.repeat(np.arange(p, dtype=np.uint8)[:, None], width, axis=1)
-    rows.flags.writeable = False
-    return rows
+def _column_basis(p: int) -> np.ndarray:
+    """``(2, p) float32`` rows 1 and y over the rows y of a patch (for its column sums)."""
+    basis = np.vstack([np.ones(p, np.float32), np.arange(p, dtype=np.float32)])
+    basis.flags.writeable = False
+    return basis
 
 
-#: Moments of a patch's row or column sums: their sum, first and second moments over the
-#: patch's pixel positions (integers: the sums of integer weights are exact in any order).
 @functools.lru_cache(maxsize=4)
 def _moment_basis(p: int) -> np.ndarray:
     """``(p, 3) float64`` columns 1, i, i^2 over the positions i of a patch's rows or columns."""
@@ -695,8 +693,9 @@ def refine_frames(
     chosen = flat[rc[:, 1] * (k * p) + ar * p + rc[:, 0]].astype(np.int64)
     # A fragment of a few pixels (the hue split leaves some at a disc's rim) is never what a
     # target points at: its patch looks further, like a target on the background.
-    under = (lab3 == chosen.astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
-    pixels = cv2.reduce(under, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).sum(axis=1)
+    own = lab3 == chosen.astype(labels.dtype)[None, :, None]  # (row, patch, column): in the chosen component
+    own8 = own.view(np.uint8).reshape(p, k * p)
+    pixels = cv2.reduce(own8, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).sum(axis=1)
     fragment = config.min_area_px / 4
     miss = np.flatnonzero(border[chosen] | (pixels < fragment))
     if miss.size:
@@ -712,23 +711,22 @@ def refine_frames(
         r, c = np.divmod(nearest, p)
         hit = np.isfinite(d2[np.arange(miss.size), nearest])
         chosen[miss] = np.where(hit, sub[r, np.arange(miss.size), c], -1)
+        none = np.iinfo(labels.dtype).max  # the label of no component
+        own[:, miss] = sub == np.where(hit, chosen[miss], none).astype(labels.dtype)[None, :, None]
     found = chosen > 0
 
     # Moments of each chosen component, weighted by chroma within its mask dilated by one pixel.
-    none = 65535 if few else 2**31 - 1  # the label of no component
-    own8 = (lab3 == np.where(found, chosen, none).astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
     grown8 = cv2.dilate(own8, _KERNEL_3X3)
     floor8 = int(round(config.floor_chroma * 255))
     wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8)  # (row, patch x column), 0..255
     # Sums over each patch's columns (of w and of w y) and rows (of w), then the moments from
-    # them, all integers (exact whatever their order: 8-bit weights, 16-bit weights times rows).
-    wy = cv2.multiply(wgt, _row_numbers(p, 1 << max(12, (k * p - 1).bit_length()))[:, : k * p], dtype=cv2.CV_16U)
+    # them: integers all, exact in any order (float32 holds the column sums exactly: under 2^24).
+    # einsum, not a matrix product: BLAS threads stall under load.
     sums = np.empty((3, k, p))
-    sums[0] = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p)  # (patch, column): w
+    sums[::2] = np.einsum("ry,yx->rx", _column_basis(p), wgt.astype(np.float32)).reshape(2, k, p)  # w, w y
     sums[1] = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(p, k).T  # (patch, row): w
-    sums[2] = cv2.reduce(wy, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # (patch, column): w y
     # m[s, i, j]: sum over patch i of the weights of sums[s] times 1, x (or y), x^2 (or y^2).
-    m = np.matmul(sums, _moment_basis(p))
+    m = np.einsum("skx,xj->skj", sums, _moment_basis(p))
     sw = m[0, :, 0]
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it
