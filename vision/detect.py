@@ -579,9 +579,9 @@ def _column_basis(p: int) -> np.ndarray:
 
 @functools.lru_cache(maxsize=4)
 def _moment_basis(p: int) -> np.ndarray:
-    """``(p, 3) float64`` columns 1, i, i^2 over the positions i of a patch's rows or columns."""
-    grid = np.arange(p, dtype=np.float64)
-    basis = np.column_stack([np.ones(p), grid, grid * grid])
+    """``(p, 3) int64`` columns 1, i, i^2 over the positions i of a patch's rows or columns."""
+    grid = np.arange(p, dtype=np.int64)
+    basis = np.column_stack([np.ones(p, np.int64), grid, grid * grid])
     basis.flags.writeable = False
     return basis
 
@@ -721,12 +721,13 @@ def refine_frames(
     wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8)  # (row, patch x column), 0..255
     # Sums over each patch's columns (of w and of w y) and rows (of w), then the moments from
     # them: integers all, exact in any order (float32 holds the column sums exactly: under 2^24).
-    # einsum, not a matrix product: BLAS threads stall under load.
-    sums = np.empty((3, k, p))
+    # einsum and an integer product, not a floating-point matrix product: BLAS threads stall
+    # under load.
+    sums = np.empty((3, k, p), np.int64)
     sums[::2] = np.einsum("ry,yx->rx", _column_basis(p), wgt.astype(np.float32)).reshape(2, k, p)  # w, w y
     sums[1] = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(p, k).T  # (patch, row): w
     # m[s, i, j]: sum over patch i of the weights of sums[s] times 1, x (or y), x^2 (or y^2).
-    m = np.einsum("skx,xj->skj", sums, _moment_basis(p))
+    m = (sums.reshape(3 * k, p) @ _moment_basis(p)).reshape(3, k, 3).astype(np.float64)
     sw = m[0, :, 0]
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it

@@ -266,6 +266,7 @@ class Tracker:
         self._gains: list[np.ndarray | None] = [None] * n
         self._tick = 0
         self._pool: ThreadPoolExecutor | None = None
+        self._discs: tuple[tuple[int, float] | None, np.ndarray, np.ndarray] = (None, np.empty(0), np.empty(0))
         self.last: tuple[CameraTick, ...] = ()
 
     # ------------------------------------------------------------------ one tick
@@ -528,6 +529,27 @@ class Tracker:
         good = np.isfinite(err) & np.all(np.isfinite(xy), axis=1)
         return Measurements(frame.timestamp, found.ids[good], xy[good], theta[good], err[good])
 
+    def _predicted_discs(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Rows of the tracked robots and ``(2M, 3)`` their predicted body then heading disc
+        centres at time ``t`` (marker plane, world frame, metres); computed once per tick and
+        time, for all the cameras whose frames have that timestamp."""
+        key = (self._tick, t)
+        discs = self._discs  # (one read: camera threads may replace it meanwhile)
+        if discs[0] != key:
+            tr = self.tracks
+            rows = np.flatnonzero(tr.alive)
+            xy, theta = tr.predict(t)
+            m = rows.size
+            pts = np.empty((2 * m, 3))
+            pts[:, 2] = self.markers.height_m
+            pts[:m, :2] = xy[rows]
+            d = self.markers.heading_offset_m
+            th = theta[rows]
+            pts[m:, 0] = pts[:m, 0] + d * np.cos(th)
+            pts[m:, 1] = pts[:m, 1] + d * np.sin(th)
+            discs = self._discs = (key, rows, pts)
+        return discs[1], discs[2]
+
     def _predicted_pixels(self, c: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Predicted disc pixels of the tracked robots in camera ``c`` at time ``t``.
 
@@ -540,19 +562,10 @@ class Tracker:
         scale: never too small).
         """
         tr = self.tracks
-        rows = np.flatnonzero(tr.alive)
+        rows, pts = self._predicted_discs(t)
         if rows.size == 0:
             return np.empty((0, 2)), np.empty(0, np.int64), np.empty((0, 2)), np.empty(0)
-        xy, theta = tr.predict(t)
         m = rows.size
-        # Body and heading disc centres on the marker plane, world frame (metres).
-        pts = np.empty((2 * m, 3))
-        pts[:, 2] = self.markers.height_m
-        pts[:m, :2] = xy[rows]
-        d = self.markers.heading_offset_m
-        th = theta[rows]
-        pts[m:, 0] = pts[:m, 0] + d * np.cos(th)
-        pts[m:, 1] = pts[:m, 1] + d * np.sin(th)
         cam = self.cameras[c]
         uv = cam.world_to_image(pts)
         w, hh = cam.image_size
