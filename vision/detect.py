@@ -545,6 +545,8 @@ def search_frames(
     -------
     One ``(K, 2)`` array of centres (full-resolution pixels) per frame.
     """
+    if not images:
+        return []
     s = int(downscale)
     sizes = [(img.shape[1] // s, img.shape[0] // s) for img in images]
     top = np.cumsum([0] + [sh + 1 for _, sh in sizes])  # first row of each frame in the stack
