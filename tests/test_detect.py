@@ -13,7 +13,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
-from vision.detect import Blobs, ColourTable, DetectConfig, detect, find_candidates, refine
+from vision.detect import (
+    Blobs,
+    ColourTable,
+    DetectConfig,
+    detect,
+    find_candidates,
+    refine,
+    refine_frames,
+    search_candidates,
+    search_frames,
+)
 from vision.errors import VisionError
 from vision.markers import default_markers
 
@@ -139,6 +149,37 @@ def test_regions_give_the_candidates_of_the_whole_frame_within_them() -> None:
     i = cKDTree(full.uv).query(blobs.uv)[1]
     np.testing.assert_allclose(blobs.uv, full.uv[i], atol=1e-9)
     assert find_candidates(img, TABLE, CFG, regions=np.array([[-50, -50, -10, -10]])).shape == (0, 2)
+
+
+def _blob_arrays(b: Blobs) -> tuple[np.ndarray, ...]:
+    return (b.uv, b.area, b.colour, b.hue_deg, b.sat, b.val, b.roundness, b.fill)
+
+
+def test_several_frames_at_once_give_each_frame_its_own_results_bit_for_bit() -> None:
+    """refine_frames and search_frames (the tracker's one pass over both cameras) equal one
+    refine or search per frame exactly, whatever the frames' sizes, gains and targets."""
+    rng = np.random.default_rng(12)
+    images = [floor(rng), floor(rng)[:600, :900].copy(), floor(rng)]
+    targets = []
+    for img in images[:2]:
+        uv = rng.uniform(60, 540, (12, 2))
+        for k, p in enumerate(uv):
+            disc(img, tuple(p), 10.0 if k % 2 else 5.0, MARKERS.paint[MARKERS.colour_names[k % 6]])
+        # The same blob from two targets (one copy kept), a target on the floor, one near the border.
+        targets.append(np.concatenate([uv + rng.normal(0, 1.5, uv.shape), uv[:1] + 0.4, [[300.0, 5.0], [2.0, 2.0]]]))
+    targets.append(np.empty((0, 2)))  # a frame with nothing to look at
+    gains = [np.array([1.08, 1.0, 0.93]), None, None]
+    many = refine_frames(images, targets, TABLE, CFG, gains)
+    for img, t, g, got in zip(images, targets, gains, many, strict=True):
+        one = refine(img, t, TABLE, CFG, g)
+        assert len(one) == len(got) and got.colour_names == TABLE.names
+        for a, b in zip(_blob_arrays(one), _blob_arrays(got), strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert len(many[0]) >= 12 and len(many[2]) == 0
+    found = search_frames(images, TABLE, CFG, 7, gains)
+    for img, g, got in zip(images, gains, found, strict=True):
+        np.testing.assert_array_equal(search_candidates(img, TABLE, CFG, 7, g), got)
+    assert found[0].shape[0] >= 12 and search_frames([], TABLE, CFG, 7, []) == []
 
 
 def test_merged_keeps_one_copy_of_each_blob() -> None:
