@@ -266,13 +266,14 @@ def _bright_and_coloured(
     the hue split), and the chroma (saturation times value over 255) of ``hsv``."""
     # Two extracted channels and single-channel thresholds cost less than a three-channel
     # inRange (whose hue bounds take every hue) beside the extractions the chroma needs anyway.
+    # In place from here on: fewer buffers, so fewer cache lines a pass over a cold frame touches.
     _, sat_lo, val_lo = _any_colour_low(config, table)
     sat, val = cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2)
     chroma = cv2.multiply(sat, val, scale=1.0 / 255.0) if chroma8 is None else chroma8
-    mask = cv2.bitwise_and(
-        cv2.threshold(sat, sat_lo - 1, 255, cv2.THRESH_BINARY)[1], cv2.threshold(val, val_lo - 1, 255, cv2.THRESH_BINARY)[1]
-    )
-    return cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE)), chroma
+    cv2.threshold(sat, sat_lo - 1, 255, cv2.THRESH_BINARY, dst=sat)
+    cv2.threshold(val, val_lo - 1, 255, cv2.THRESH_BINARY, dst=val)
+    mask = cv2.bitwise_and(sat, val, dst=sat)
+    return cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE, dst=val), dst=mask), chroma
 
 
 def _mask_and_chroma(
@@ -282,14 +283,20 @@ def _mask_and_chroma(
     mask, chroma = _bright_and_coloured(hsv, table, config, chroma8)
     unmasked = cv2.bitwise_not(mask)
     hue = cv2.extractChannel(hsv, 0)
+    work, top, bottom = np.empty_like(hue), np.empty_like(hue), np.empty_like(hue)
     spread = None
-    for h in (hue, cv2.LUT(hue, _HUE_HALF_TURN)):  # the second sees red's hues without the wrap
-        top = cv2.dilate(cv2.bitwise_and(h, mask), _KERNEL_3X3)
-        bottom = cv2.erode(cv2.bitwise_or(h, unmasked), _KERNEL_3X3)
-        d = cv2.subtract(top, bottom)
-        spread = d if spread is None else cv2.min(spread, d)
+    for turn in (False, True):
+        if turn:  # the second look sees red's hues without the wrap
+            cv2.LUT(hue, _HUE_HALF_TURN, dst=hue)
+        cv2.dilate(cv2.bitwise_and(hue, mask, dst=work), _KERNEL_3X3, dst=top)
+        cv2.erode(cv2.bitwise_or(hue, unmasked, dst=work), _KERNEL_3X3, dst=bottom)
+        if spread is None:
+            spread = cv2.subtract(top, bottom)
+        else:
+            cv2.min(spread, cv2.subtract(top, bottom, dst=top), dst=spread)
     assert spread is not None
-    return cv2.bitwise_and(mask, cv2.compare(spread, config.split_hue_deg / 2.0, cv2.CMP_LE)), chroma
+    cv2.compare(spread, config.split_hue_deg / 2.0, cv2.CMP_LE, dst=spread)
+    return cv2.bitwise_and(mask, spread, dst=mask), chroma
 
 
 class ColourTable:
@@ -671,7 +678,7 @@ def refine_frames(
         start = end
     targets_all = np.concatenate([t for _, _, t in parts])
     mosaic = patches.reshape(p, k * p, 3)
-    hsv = cv2.cvtColor(mosaic, cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(mosaic, cv2.COLOR_BGR2HSV, dst=mosaic)  # in place: one buffer fewer
     mask, chroma8 = _mask_and_chroma(hsv, table, config)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
     # 16-bit labels (cheaper to compare) when there cannot be 65 535 components: at most one
@@ -718,15 +725,15 @@ def refine_frames(
     found = chosen > 0
 
     # Moments of each chosen component, weighted by chroma within its mask dilated by one pixel.
-    grown8 = cv2.dilate(own8, _KERNEL_3X3)
+    grown8 = cv2.dilate(own8, _KERNEL_3X3, dst=mask)  # (the mask is spent)
     floor8 = int(round(config.floor_chroma * 255))
-    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8)  # (row, patch x column), 0..255
+    wgt = cv2.multiply(cv2.subtract(chroma8, floor8, dst=chroma8), grown8, dst=chroma8)  # (row, patch x column), 0..255
     # Sums over each patch's columns (of w and of w y) and rows (of w), then the moments from
     # them: integers all, exact in any order (float32 holds the column sums exactly: under 2^24).
     # einsum and an integer product, not a floating-point matrix product: BLAS threads stall
     # under load.
     sums = np.empty((3, k, p), np.int64)
-    sums[::2] = np.einsum("ry,yx->rx", _column_basis(p), wgt.astype(np.float32)).reshape(2, k, p)  # w, w y
+    sums[::2] = np.einsum("ry,yx->rx", _column_basis(p), wgt, dtype=np.float32).reshape(2, k, p)  # w, w y
     sums[1] = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(p, k).T  # (patch, row): w
     # m[s, i, j]: sum over patch i of the weights of sums[s] times 1, x (or y), x^2 (or y^2).
     m = (sums.reshape(3 * k, p) @ _moment_basis(p)).reshape(3, k, 3).astype(np.float64)
