@@ -563,7 +563,7 @@ def search_frames(
         cv2.resize(image, (sw, sh), dst=band, interpolation=cv2.INTER_NEAREST_EXACT)
         if g is not None:
             _balanced(band, g, out=band)
-    hsv = cv2.cvtColor(stack, cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(stack, cv2.COLOR_BGR2HSV, dst=stack)
     mask = _bright_and_coloured(hsv, table, config)[0]
     lo, hi = _contour_boxes(mask)
     frame = np.searchsorted(top, lo[:, 1], side="right") - 1  # the frame of each box (zero rows between)
@@ -741,7 +741,7 @@ def refine_frames(
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it
     # (a dark top lets blends of disc and top pass, a light one does not).
-    box = cv2.boxFilter(wgt, cv2.CV_16U, (3, 3), normalize=False)
+    box = cv2.boxFilter(wgt, cv2.CV_16U, (3, 3), dst=labels if few else None, normalize=False)  # (labels spent)
     box = cv2.bitwise_and(box, box, mask=own8)
     peak = cv2.reduce(box, 0, cv2.REDUCE_MAX).reshape(k, p).max(axis=1).astype(np.float64) / 9.0
     area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
