@@ -708,18 +708,18 @@ def refine_frames(
     fragment = config.min_area_px / 4
     miss = np.flatnonzero(border[chosen] | (pixels < fragment))
     if miss.size:
-        grid = np.arange(p, dtype=np.float32)
-        lm = local[miss].astype(np.float32)
-        dx2 = np.square(grid[None, :] - lm[:, :1])
-        dy2 = np.square(grid[None, :] - lm[:, 1:])
+        nm = np.arange(miss.size)
+        # (miss, x or y, pixel): squared distances from each target to the patch's columns and rows
+        d = np.square(np.arange(p, dtype=np.float32)[None, None, :] - local[miss].astype(np.float32)[:, :, None])
         sub = lab3[:, miss, :]
         # (Components never cross patches: the sizes within these patches are their sizes.)
         skip = border | (np.bincount(sub.ravel(), minlength=n) < fragment)
-        d2 = np.where(skip[sub], np.inf, dy2.T[:, :, None] + dx2[None, :, :]).transpose(1, 0, 2).reshape(miss.size, -1)
+        sub_t = sub.transpose(1, 0, 2)  # (miss, row, column)
+        d2 = np.where(skip[sub_t], np.inf, d[:, 1, :, None] + d[:, 0, None, :]).reshape(miss.size, -1)
         nearest = np.argmin(d2, axis=1)
         r, c = np.divmod(nearest, p)
-        hit = np.isfinite(d2[np.arange(miss.size), nearest])
-        chosen[miss] = np.where(hit, sub[r, np.arange(miss.size), c], -1)
+        hit = np.isfinite(d2[nm, nearest])
+        chosen[miss] = np.where(hit, sub_t[nm, r, c], -1)
         none = np.iinfo(labels.dtype).max  # the label of no component
         own[:, miss] = sub == np.where(hit, chosen[miss], none).astype(labels.dtype)[None, :, None]
     found = chosen > 0
