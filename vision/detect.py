@@ -556,13 +556,20 @@ def search_frames(
         return []
     s = int(downscale)
     sizes = [(img.shape[1] // s, img.shape[0] // s) for img in images]
-    top = np.cumsum([0] + [sh + 1 for _, sh in sizes])  # first row of each frame in the stack
-    stack = np.zeros((int(top[-1]) - 1, max(sw for sw, _ in sizes), 3), np.uint8)
-    for image, (sw, sh), y0, g in zip(images, sizes, top[:-1].tolist(), gains, strict=True):
+    rows = [0]  # first row of each frame in the stack, and one past the end
+    for _, sh in sizes:
+        rows.append(rows[-1] + sh + 1)
+    width = max(sw for sw, _ in sizes)
+    stack = np.empty((rows[-1] - 1, width, 3), np.uint8)
+    for image, (sw, sh), y0, g in zip(images, sizes, rows[:-1], gains, strict=True):
         band = stack[y0 : y0 + sh, :sw]
         cv2.resize(image, (sw, sh), dst=band, interpolation=cv2.INTER_NEAREST_EXACT)
         if g is not None:
             _balanced(band, g, out=band)
+        stack[y0 + sh : y0 + sh + 1] = 0  # the zero row after the frame
+        if sw < width:
+            stack[y0 : y0 + sh, sw:] = 0
+    top = np.array(rows)
     hsv = cv2.cvtColor(stack, cv2.COLOR_BGR2HSV, dst=stack)
     mask = _bright_and_coloured(hsv, table, config)[0]
     lo, hi = _contour_boxes(mask)
