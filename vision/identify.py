@@ -98,6 +98,15 @@ class Markers:
         return int(self.ids.shape[0])
 
 
+def _no_markers(unmatched: int) -> Markers:
+    """No marker among a frame's ``unmatched`` blobs (empty arrays of the right shapes)."""
+    return Markers(
+        np.empty(0, np.int64), np.empty((0, 2)), np.empty((0, 2)),
+        np.empty(0, np.int64), np.empty(0, np.int64), unmatched,
+        np.empty((0, 3)), np.empty((0, 3)), np.empty(0),
+    )
+
+
 class Identifier:
     """Pairs blobs into the markers of a marker configuration.
 
@@ -143,13 +152,8 @@ class Identifier:
                 "identify: blob colour classes "
                 f"{blobs.colour_names} differ from the marker configuration's {self.colour_names}"
             )
-        empty = Markers(
-            np.empty(0, np.int64), np.empty((0, 2)), np.empty((0, 2)),
-            np.empty(0, np.int64), np.empty(0, np.int64), n,
-            np.empty((0, 3)), np.empty((0, 3)), np.empty(0),
-        )
         if n < 2:
-            return empty
+            return _no_markers(n)
         m = self.markers
         if isinstance(camera, PlaneMap) and camera.z == m.height_m:
             plane, footprint = camera.plane_and_footprint(blobs.uv)
@@ -178,7 +182,7 @@ class Identifier:
         b = np.flatnonzero(is_body)
         h = np.flatnonzero(is_head)
         if b.size == 0 or h.size == 0:
-            return empty
+            return _no_markers(n)
         ids = self.pair_id[blobs.colour[b][:, None], blobs.colour[h][None, :]]
         expected = (m.heading_offset_m / fp[b])[:, None]
         d = np.hypot(
@@ -188,7 +192,7 @@ class Identifier:
         rel = (d - expected) / expected
         allowed = (ids >= 0) & (np.abs(rel) <= cfg.distance_tolerance)
         if not allowed.any():
-            return empty
+            return _no_markers(n)
         cost = np.where(allowed, np.square(rel), _BIG)
         rows, cols = linear_sum_assignment(cost)
         keep = cost[rows, cols] < _BIG
