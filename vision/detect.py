@@ -31,7 +31,8 @@ robots' neutral tops), so a drifting camera white balance moves no hue.
    border has a biased centroid). :func:`search_candidates` is a cheaper, coarser look (any blob
    of marker colour on a frame downscaled several times) for blobs nothing explains.
 2. **Refine**: a ``patch_px`` square of the full-resolution frame around each candidate is
-   gathered into one wide mosaic (a strided view, one copy), converted to HSV once and labelled once (``connectedComponents``).
+   gathered into one wide mosaic (a strided view, one copy), converted to HSV once and labelled once (``connectedComponents``);
+   :func:`refine_frames` puts the patches of several frames (the tracker's cameras) in one mosaic.
    In each patch the component under the target (else the one nearest it) is kept, unless it
    touches the patch's border (a cut-off disc, or a blob too large for a marker). Its centroid
    is intensity-weighted within its mask dilated by one pixel: the weight of a pixel is its
@@ -651,7 +652,7 @@ def refine_frames(
     One :class:`Blobs` per frame, in the order of ``images``.
     """
     p = config.patch_px
-    empty = [Blobs(colour_names=table.names) for _ in images]
+    out = [Blobs(colour_names=table.names) for _ in images]  # (empty until measured)
     parts = []
     for f, (image, t) in enumerate(zip(images, targets, strict=True)):
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
@@ -663,7 +664,7 @@ def refine_frames(
         if t.shape[0] and h >= p and w >= p:
             parts.append((f, image, t))
     if not parts:
-        return empty
+        return out
     k = sum(t.shape[0] for _, _, t in parts)
     # The patches side by side in one wide mosaic (OpenCV's cost is per row: keep rows long).
     # One slice copy per patch costs less than any strided gather of them all.
@@ -693,7 +694,7 @@ def refine_frames(
     few = (p + 1) * (k * p + 1) // 4 < 65535
     n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_16U if few else cv2.CV_32S)
     if n <= 1:
-        return empty
+        return out
     lab3 = labels.reshape(p, k, p)  # (row, patch, column) view of the wide mosaic
     flat = labels.reshape(-1)
     border = np.zeros(n, dtype=bool)
@@ -794,15 +795,14 @@ def refine_frames(
     fill = area / np.maximum(4 * np.pi * np.sqrt(l1 * l2), 1e-12)
     colour = table.classify(hue, sat, val, blend=_MASK_SAT_FACTOR)
     if len(parts) == 1:
-        empty[parts[0][0]] = Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
-        return empty
+        out[parts[0][0]] = Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
+        return out
     bounds = np.searchsorted(frame_of[keep], np.arange(len(images) + 1))
     for f in range(len(images)):
         s = slice(bounds[f], bounds[f + 1])
         if s.start < s.stop:
-            empty[f] = Blobs(uv[s], area[s], colour[s], hue[s], sat[s], val[s], roundness[s], fill[s], table.names)
-    return empty
-
+            out[f] = Blobs(uv[s], area[s], colour[s], hue[s], sat[s], val[s], roundness[s], fill[s], table.names)
+    return out
 
 
 def detect(
