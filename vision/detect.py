@@ -628,6 +628,27 @@ def refine(
     return refine_frames([image], [targets], table, config, [gains])[0]
 
 
+def _nearest_components(sub: np.ndarray, local: np.ndarray, border: np.ndarray, fragment: float) -> np.ndarray:
+    """The label of the component nearest each target in its patch (-1 where there is none).
+
+    ``sub``: ``(p, M, p)`` the labels of M patches (row, patch, column); ``local``: ``(M, 2)``
+    the targets' (u, v) in their patches; ``border``: which labels touch a patch's border (never
+    taken, nor fragments of fewer than ``fragment`` pixels). Nearest by the distance from the
+    target to the component's nearest pixel, the first in raster order among equals.
+    """
+    m, p = sub.shape[1], sub.shape[0]
+    at = np.arange(m)
+    # (patch, x or y, pixel): squared distances from each target to the patch's columns and rows
+    d = np.square(np.arange(p, dtype=np.float32)[None, None, :] - local.astype(np.float32)[:, :, None])
+    # (Components never cross patches: the sizes within these patches are their sizes.)
+    skip = border | (np.bincount(sub.ravel(), minlength=border.size) < fragment)
+    sub_t = sub.transpose(1, 0, 2)  # (patch, row, column)
+    d2 = np.where(skip[sub_t], np.inf, d[:, 1, :, None] + d[:, 0, None, :]).reshape(m, -1)
+    nearest = np.argmin(d2, axis=1)
+    r, c = np.divmod(nearest, p)
+    return np.where(np.isfinite(d2[at, nearest]), sub_t[at, r, c], -1)
+
+
 def refine_frames(
     images: Sequence[np.ndarray],
     targets: Sequence[np.ndarray],
@@ -716,20 +737,10 @@ def refine_frames(
     fragment = config.min_area_px / 4
     miss = np.flatnonzero(border[chosen] | (pixels < fragment))
     if miss.size:
-        nm = np.arange(miss.size)
-        # (miss, x or y, pixel): squared distances from each target to the patch's columns and rows
-        d = np.square(np.arange(p, dtype=np.float32)[None, None, :] - local[miss].astype(np.float32)[:, :, None])
         sub = lab3[:, miss, :]
-        # (Components never cross patches: the sizes within these patches are their sizes.)
-        skip = border | (np.bincount(sub.ravel(), minlength=n) < fragment)
-        sub_t = sub.transpose(1, 0, 2)  # (miss, row, column)
-        d2 = np.where(skip[sub_t], np.inf, d[:, 1, :, None] + d[:, 0, None, :]).reshape(miss.size, -1)
-        nearest = np.argmin(d2, axis=1)
-        r, c = np.divmod(nearest, p)
-        hit = np.isfinite(d2[nm, nearest])
-        chosen[miss] = np.where(hit, sub_t[nm, r, c], -1)
+        chosen[miss] = _nearest_components(sub, local[miss], border, fragment)
         none = np.iinfo(labels.dtype).max  # the label of no component
-        own[:, miss] = sub == np.where(hit, chosen[miss], none).astype(labels.dtype)[None, :, None]
+        own[:, miss] = sub == np.where(chosen[miss] > 0, chosen[miss], none).astype(labels.dtype)[None, :, None]
     found = chosen > 0
 
     # Moments of each chosen component, weighted by chroma within its mask dilated by one pixel.
