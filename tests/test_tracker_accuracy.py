@@ -343,8 +343,12 @@ def test_worker_threads_give_the_same_poses_and_end_on_close(renderers: dict[int
     with Tracker(CAMS, r.markers, TrackerConfig(threads=True)) as threaded:
         for pair in frames:
             a, b = plain.process(pair), threaded.process(pair)
+            # One thread measures both cameras in one pass, the threads one camera each: the same
+            # poses bit for bit.
             np.testing.assert_array_equal(a.ids, b.ids)
             np.testing.assert_array_equal(a.xy, b.xy)
+            np.testing.assert_array_equal(a.theta, b.theta)
+            np.testing.assert_array_equal(a.error_m, b.error_m)
         assert any(t.name.startswith("tracker") for t in threading.enumerate())
     assert not any(t.name.startswith("tracker") for t in threading.enumerate())
     with pytest.raises(VisionError, match="full_frame_every"):
