@@ -31,7 +31,8 @@ robots' neutral tops), so a drifting camera white balance moves no hue.
    border has a biased centroid). :func:`search_candidates` is a cheaper, coarser look (any blob
    of marker colour on a frame downscaled several times) for blobs nothing explains.
 2. **Refine**: a ``patch_px`` square of the full-resolution frame around each candidate is
-   gathered into one wide mosaic (a strided view, one copy), converted to HSV once and labelled once (``connectedComponents``).
+   gathered into one wide mosaic (a strided view, one copy), converted to HSV once and labelled once (``connectedComponents``);
+   :func:`refine_frames` puts the patches of several frames (the tracker's cameras) in one mosaic.
    In each patch the component under the target (else the one nearest it) is kept, unless it
    touches the patch's border (a cut-off disc, or a blob too large for a marker). Its centroid
    is intensity-weighted within its mask dilated by one pixel: the weight of a pixel is its
@@ -54,7 +55,7 @@ ring or a ragged blob).
 from __future__ import annotations
 
 import functools
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -195,7 +196,14 @@ _MASK_SAT_FACTOR = 0.6
 _HUE_HALF_TURN = ((np.arange(256) + 90) % 180).astype(np.uint8)
 # Offsets (row, column) of a 5x5 window.
 _OFF5 = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3), indexing="ij"), axis=-1).reshape(-1, 2)
-_OFF3 = np.stack(np.meshgrid(np.arange(-1, 2), np.arange(-1, 2), indexing="ij"), axis=-1).reshape(-1, 2)
+
+
+@functools.lru_cache(maxsize=8)
+def _window5(width: int) -> np.ndarray:
+    """``(25,)`` flat offsets of a 5x5 window's pixels (row by row) in an image ``width`` pixels wide."""
+    at = _OFF5[:, 0] * width + _OFF5[:, 1]
+    at.flags.writeable = False
+    return at
 
 
 def _clamp(a: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -226,12 +234,13 @@ def _gain_op(gains: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray 
     return lut, matrix if np.array_equal(cv2.transform(_LEVELS, matrix), cv2.LUT(_LEVELS, lut)) else None
 
 
-def _balanced(image: np.ndarray, gains: np.ndarray | None) -> np.ndarray:
-    """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None)."""
+def _balanced(image: np.ndarray, gains: np.ndarray | None, *, out: np.ndarray | None = None) -> np.ndarray:
+    """``image`` with the white-balance ``gains`` (b, g, r) applied (itself when None), into
+    ``out`` when given (which may be ``image`` itself)."""
     if gains is None:
         return image
     lut, matrix = _gain_op(tuple(float(g) for g in np.asarray(gains).reshape(3)))
-    return cv2.LUT(image, lut) if matrix is None else cv2.transform(image, matrix)
+    return cv2.LUT(image, lut, dst=out) if matrix is None else cv2.transform(image, matrix, dst=out)
 
 
 def colour_mask(
@@ -258,13 +267,14 @@ def _bright_and_coloured(
     the hue split), and the chroma (saturation times value over 255) of ``hsv``."""
     # Two extracted channels and single-channel thresholds cost less than a three-channel
     # inRange (whose hue bounds take every hue) beside the extractions the chroma needs anyway.
+    # In place from here on: fewer buffers, so fewer cache lines a pass over a cold frame touches.
     _, sat_lo, val_lo = _any_colour_low(config, table)
     sat, val = cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2)
     chroma = cv2.multiply(sat, val, scale=1.0 / 255.0) if chroma8 is None else chroma8
-    mask = cv2.bitwise_and(
-        cv2.threshold(sat, sat_lo - 1, 255, cv2.THRESH_BINARY)[1], cv2.threshold(val, val_lo - 1, 255, cv2.THRESH_BINARY)[1]
-    )
-    return cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE)), chroma
+    cv2.threshold(sat, sat_lo - 1, 255, cv2.THRESH_BINARY, dst=sat)
+    cv2.threshold(val, val_lo - 1, 255, cv2.THRESH_BINARY, dst=val)
+    mask = cv2.bitwise_and(sat, val, dst=sat)
+    return cv2.bitwise_and(mask, cv2.compare(chroma, config.chroma_min * 255.0, cv2.CMP_GE, dst=val), dst=mask), chroma
 
 
 def _mask_and_chroma(
@@ -274,14 +284,20 @@ def _mask_and_chroma(
     mask, chroma = _bright_and_coloured(hsv, table, config, chroma8)
     unmasked = cv2.bitwise_not(mask)
     hue = cv2.extractChannel(hsv, 0)
+    work, top, bottom = np.empty_like(hue), np.empty_like(hue), np.empty_like(hue)
     spread = None
-    for h in (hue, cv2.LUT(hue, _HUE_HALF_TURN)):  # the second sees red's hues without the wrap
-        top = cv2.dilate(cv2.bitwise_and(h, mask), _KERNEL_3X3)
-        bottom = cv2.erode(cv2.bitwise_or(h, unmasked), _KERNEL_3X3)
-        d = cv2.subtract(top, bottom)
-        spread = d if spread is None else cv2.min(spread, d)
+    for turn in (False, True):
+        if turn:  # the second look sees red's hues without the wrap
+            cv2.LUT(hue, _HUE_HALF_TURN, dst=hue)
+        cv2.dilate(cv2.bitwise_and(hue, mask, dst=work), _KERNEL_3X3, dst=top)
+        cv2.erode(cv2.bitwise_or(hue, unmasked, dst=work), _KERNEL_3X3, dst=bottom)
+        if spread is None:
+            spread = cv2.subtract(top, bottom)
+        else:
+            cv2.min(spread, cv2.subtract(top, bottom, dst=top), dst=spread)
     assert spread is not None
-    return cv2.bitwise_and(mask, cv2.compare(spread, config.split_hue_deg / 2.0, cv2.CMP_LE)), chroma
+    cv2.compare(spread, config.split_hue_deg / 2.0, cv2.CMP_LE, dst=spread)
+    return cv2.bitwise_and(mask, spread, dst=mask), chroma
 
 
 class ColourTable:
@@ -519,24 +535,72 @@ def search_candidates(
     -------
     ``(K, 2)`` centres of the blobs' bounding boxes, full-resolution pixels.
     """
+    return search_frames([image], table, config, downscale, [gains])[0]
+
+
+def search_frames(
+    images: Sequence[np.ndarray],
+    table: ColourTable,
+    config: DetectConfig,
+    downscale: int,
+    gains: Sequence[np.ndarray | None],
+) -> list[np.ndarray]:
+    """:func:`search_candidates` of several frames (e.g. one per camera) at once: their
+    downscaled frames are stacked (a zero row between them) and searched as one, so the fixed
+    cost is paid once (the same centres as one search per frame, in the same order).
+
+    Returns
+    -------
+    One ``(K, 2)`` array of centres (full-resolution pixels) per frame.
+    """
+    if not images:
+        return []
     s = int(downscale)
-    h, w = image.shape[:2]
-    small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_NEAREST_EXACT)
-    hsv = cv2.cvtColor(_balanced(small, gains), cv2.COLOR_BGR2HSV)
+    sizes = [(img.shape[1] // s, img.shape[0] // s) for img in images]
+    rows = [0]  # first row of each frame in the stack, and one past the end
+    for _, sh in sizes:
+        rows.append(rows[-1] + sh + 1)
+    width = max(sw for sw, _ in sizes)
+    stack = np.empty((rows[-1] - 1, width, 3), np.uint8)
+    for image, (sw, sh), y0, g in zip(images, sizes, rows[:-1], gains, strict=True):
+        band = stack[y0 : y0 + sh, :sw]
+        cv2.resize(image, (sw, sh), dst=band, interpolation=cv2.INTER_NEAREST_EXACT)
+        if g is not None:
+            _balanced(band, g, out=band)
+        stack[y0 + sh : y0 + sh + 1] = 0  # the zero row after the frame
+        if sw < width:
+            stack[y0 : y0 + sh, sw:] = 0
+    top = np.array(rows)
+    hsv = cv2.cvtColor(stack, cv2.COLOR_BGR2HSV, dst=stack)
     mask = _bright_and_coloured(hsv, table, config)[0]
     lo, hi = _contour_boxes(mask)
-    sh, sw = mask.shape
-    inside = (lo[:, 0] > 0) & (lo[:, 1] > 0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < sh - 1)
+    frame = np.searchsorted(top, lo[:, 1], side="right") - 1  # the frame of each box (zero rows between)
+    y0 = top[frame]
+    sw = np.array([w for w, _ in sizes])[frame]
+    sh = np.array([h for _, h in sizes])[frame]
+    inside = (lo[:, 0] > 0) & (lo[:, 1] > y0) & (hi[:, 0] < sw - 1) & (hi[:, 1] < y0 + sh - 1)
     keep = inside & (np.prod(hi - lo + 1, axis=1) >= _SEARCH_MIN_AREA)
-    return (lo[keep] + hi[keep]) / 2.0 * s + s // 2  # pixel i of the small frame is s i + s // 2
+    lo[:, 1] -= y0
+    hi[:, 1] -= y0
+    centre = (lo + hi) / 2.0 * s + s // 2  # pixel i of the small frame is s i + s // 2
+    return [centre[keep & (frame == f)] for f in range(len(images))]
 
 
 @functools.lru_cache(maxsize=4)
-def _row_numbers(p: int, width: int) -> np.ndarray:
-    """``(p, width) uint8``: each pixel's row (for the patches' moments; sliced to the mosaic's width)."""
-    rows = np.repeat(np.arange(p, dtype=np.uint8)[:, None], width, axis=1)
-    rows.flags.writeable = False
-    return rows
+def _column_basis(p: int) -> np.ndarray:
+    """``(2, p) float32`` rows 1 and y over the rows y of a patch (for its column sums)."""
+    basis = np.vstack([np.ones(p, np.float32), np.arange(p, dtype=np.float32)])
+    basis.flags.writeable = False
+    return basis
+
+
+@functools.lru_cache(maxsize=4)
+def _moment_basis(p: int) -> np.ndarray:
+    """``(p, 3) int64`` columns 1, i, i^2 over the positions i of a patch's rows or columns."""
+    grid = np.arange(p, dtype=np.int64)
+    basis = np.column_stack([np.ones(p, np.int64), grid, grid * grid])
+    basis.flags.writeable = False
+    return basis
 
 
 def refine(
@@ -561,22 +625,89 @@ def refine(
     The :class:`Blobs` found, at most one per target, duplicates (one blob found from two
     targets) removed.
     """
-    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 2)
-    targets = targets[np.all(np.isfinite(targets), axis=1)]
+    return refine_frames([image], [targets], table, config, [gains])[0]
+
+
+def _nearest_components(sub: np.ndarray, local: np.ndarray, border: np.ndarray, fragment: float) -> np.ndarray:
+    """The label of the component nearest each target in its patch (-1 where there is none).
+
+    ``sub``: ``(p, M, p)`` the labels of M patches (row, patch, column); ``local``: ``(M, 2)``
+    the targets' (u, v) in their patches; ``border``: which labels touch a patch's border (never
+    taken, nor fragments of fewer than ``fragment`` pixels). Nearest by the distance from the
+    target to the component's nearest pixel, the first in raster order among equals.
+    """
+    m, p = sub.shape[1], sub.shape[0]
+    at = np.arange(m)
+    # (patch, x or y, pixel): squared distances from each target to the patch's columns and rows
+    d = np.square(np.arange(p, dtype=np.float32)[None, None, :] - local.astype(np.float32)[:, :, None])
+    # (Components never cross patches: the sizes within these patches are their sizes.)
+    skip = border | (np.bincount(sub.ravel(), minlength=border.size) < fragment)
+    sub_t = sub.transpose(1, 0, 2)  # (patch, row, column)
+    d2 = np.where(skip[sub_t], np.inf, d[:, 1, :, None] + d[:, 0, None, :]).reshape(m, -1)
+    nearest = np.argmin(d2, axis=1)
+    r, c = np.divmod(nearest, p)
+    return np.where(np.isfinite(d2[at, nearest]), sub_t[at, r, c], -1)
+
+
+def refine_frames(
+    images: Sequence[np.ndarray],
+    targets: Sequence[np.ndarray],
+    table: ColourTable,
+    config: DetectConfig,
+    gains: Sequence[np.ndarray | None],
+) -> list[Blobs]:
+    """:func:`refine` of several frames (e.g. one per camera) at once: their patches share one
+    mosaic, so the fixed cost of the pass is paid once (the same blobs as one :func:`refine` per
+    frame, bit for bit).
+
+    Parameters
+    ----------
+    images, targets, gains:
+        One ``(H, W, 3)`` BGR uint8 frame, its ``(K, 2)`` pixel targets and its white-balance
+        gains (or None) per frame.
+    table, config:
+        The colour classes and the detection settings.
+
+    Returns
+    -------
+    One :class:`Blobs` per frame, in the order of ``images``.
+    """
     p = config.patch_px
-    h, w = image.shape[:2]
-    if targets.shape[0] == 0 or h < p or w < p:
-        return Blobs(colour_names=table.names)
-    ox = _clamp(np.rint(targets[:, 0]).astype(np.int64) - p // 2, 0, w - p)
-    oy = _clamp(np.rint(targets[:, 1]).astype(np.int64) - p // 2, 0, h - p)
-    k = targets.shape[0]
+    out = [Blobs(colour_names=table.names) for _ in images]  # (empty until measured)
+    parts = []
+    for f, (image, t) in enumerate(zip(images, targets, strict=True)):
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise VisionError(f"refine: expected (H, W, 3) uint8 BGR images, got {image.shape} {image.dtype}")
+        t = np.asarray(t, dtype=np.float64).reshape(-1, 2)
+        if not np.isfinite(t).all():
+            t = t[np.all(np.isfinite(t), axis=1)]
+        h, w = image.shape[:2]
+        if t.shape[0] and h >= p and w >= p:
+            parts.append((f, image, t))
+    if not parts:
+        return out
+    k = sum(t.shape[0] for _, _, t in parts)
     # The patches side by side in one wide mosaic (OpenCV's cost is per row: keep rows long).
     # One slice copy per patch costs less than any strided gather of them all.
     patches = np.empty((p, k, p, 3), np.uint8)
-    for i, (x, y) in enumerate(zip(ox.tolist(), oy.tolist(), strict=True)):
-        patches[:, i] = image[y : y + p, x : x + p]
+    origin = np.empty((k, 2), np.int64)  # (x, y) of each patch's top-left pixel in its frame
+    frame_of = np.empty(k, np.int64)
+    start = 0
+    for f, image, t in parts:
+        h, w = image.shape[:2]
+        end = start + t.shape[0]
+        o = np.minimum(np.maximum(np.rint(t).astype(np.int64) - p // 2, 0), (w - p, h - p))
+        origin[start:end] = o
+        frame_of[start:end] = f
+        for i, (x, y) in enumerate(o.tolist(), start):
+            patches[:, i] = image[y : y + p, x : x + p]
+        if gains[f] is not None:
+            part = patches[:, start:end].reshape(p, (end - start) * p, 3)
+            _balanced(part, gains[f], out=part)
+        start = end
+    targets_all = np.concatenate([t for _, _, t in parts])
     mosaic = patches.reshape(p, k * p, 3)
-    hsv = cv2.cvtColor(_balanced(mosaic, gains), cv2.COLOR_BGR2HSV)
+    hsv = cv2.cvtColor(mosaic, cv2.COLOR_BGR2HSV, dst=mosaic)  # in place: one buffer fewer
     mask, chroma8 = _mask_and_chroma(hsv, table, config)
     mask.reshape(p, k, p)[:, :, 0] = 0  # keeps the patches apart in the mosaic
     # 16-bit labels (cheaper to compare) when there cannot be 65 535 components: at most one
@@ -584,8 +715,9 @@ def refine(
     few = (p + 1) * (k * p + 1) // 4 < 65535
     n, labels = cv2.connectedComponents(mask, None, 8, cv2.CV_16U if few else cv2.CV_32S)
     if n <= 1:
-        return Blobs(colour_names=table.names)
+        return out
     lab3 = labels.reshape(p, k, p)  # (row, patch, column) view of the wide mosaic
+    flat = labels.reshape(-1)
     border = np.zeros(n, dtype=bool)
     for edge in (lab3[0], lab3[-1], lab3[:, :, 1], lab3[:, :, -1]):
         border[edge] = True
@@ -594,81 +726,73 @@ def refine(
     # In each patch, the component under the target, else the one with the labelled pixel
     # nearest the target (outside the components that touch the patch's border).
     ar = np.arange(k)
-    tu = targets[:, 0] - ox
-    tv = targets[:, 1] - oy
-    rows = _clamp(np.rint(tv).astype(np.int64), 0, p - 1)
-    cols = _clamp(np.rint(tu).astype(np.int64), 0, p - 1)
-    chosen = lab3[rows, ar, cols].astype(np.int64)
+    local = targets_all - origin  # (u, v) of each target in its patch
+    rc = np.minimum(np.maximum(np.rint(local).astype(np.int64), 0), p - 1)
+    chosen = flat[rc[:, 1] * (k * p) + ar * p + rc[:, 0]].astype(np.int64)
     # A fragment of a few pixels (the hue split leaves some at a disc's rim) is never what a
     # target points at: its patch looks further, like a target on the background.
-    under = (lab3 == chosen.astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
-    pixels = cv2.reduce(under, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).sum(axis=1)
+    own = lab3 == chosen.astype(labels.dtype)[None, :, None]  # (row, patch, column): in the chosen component
+    own8 = own.view(np.uint8).reshape(p, k * p)
+    pixels = cv2.reduce(own8, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).sum(axis=1)
     fragment = config.min_area_px / 4
     miss = np.flatnonzero(border[chosen] | (pixels < fragment))
     if miss.size:
-        grid = np.arange(p, dtype=np.float32)
-        dx2 = np.square(grid[None, :] - tu[miss, None].astype(np.float32))
-        dy2 = np.square(grid[None, :] - tv[miss, None].astype(np.float32))
         sub = lab3[:, miss, :]
-        # (Components never cross patches: the sizes within these patches are their sizes.)
-        skip = border | (np.bincount(sub.ravel(), minlength=n) < fragment)
-        d2 = np.where(skip[sub], np.inf, dy2.T[:, :, None] + dx2[None, :, :]).transpose(1, 0, 2).reshape(miss.size, -1)
-        nearest = np.argmin(d2, axis=1)
-        r, c = np.divmod(nearest, p)
-        hit = np.isfinite(d2[np.arange(miss.size), nearest])
-        chosen[miss] = np.where(hit, sub[r, np.arange(miss.size), c], -1)
+        chosen[miss] = _nearest_components(sub, local[miss], border, fragment)
+        none = np.iinfo(labels.dtype).max  # the label of no component
+        own[:, miss] = sub == np.where(chosen[miss] > 0, chosen[miss], none).astype(labels.dtype)[None, :, None]
     found = chosen > 0
 
     # Moments of each chosen component, weighted by chroma within its mask dilated by one pixel.
-    none = np.iinfo(labels.dtype).max  # the label of no component
-    own8 = (lab3 == np.where(found, chosen, none).astype(labels.dtype)[None, :, None]).view(np.uint8).reshape(p, k * p)
-    grown8 = cv2.dilate(own8, _KERNEL_3X3)
+    grown8 = cv2.dilate(own8, _KERNEL_3X3, dst=mask)  # (the mask is spent)
     floor8 = int(round(config.floor_chroma * 255))
-    wgt = cv2.multiply(cv2.subtract(chroma8, floor8), grown8)  # (row, patch x column), 0..255
-    # Sums over each patch's rows and columns, then the moments from them, in integers (exact
-    # whatever their order: 8-bit weights, 16-bit weights times rows).
-    col_w = cv2.reduce(wgt, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(k, p).astype(np.float64)  # (patch, column)
-    row_w = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(p, k).T.astype(np.float64)
-    wy = cv2.multiply(wgt, _row_numbers(p, 1 << max(12, (k * p - 1).bit_length()))[:, : k * p], dtype=cv2.CV_16U)
-    col_wy = cv2.reduce(wy, 0, cv2.REDUCE_SUM, dtype=cv2.CV_64F).reshape(k, p)  # sum of w y
-    sw = col_w.sum(axis=1)
+    wgt = cv2.multiply(cv2.subtract(chroma8, floor8, dst=chroma8), grown8, dst=chroma8)  # (row, patch x column), 0..255
+    # Sums over each patch's columns (of w and of w y) and rows (of w), then the moments from
+    # them: integers all, exact in any order (float32 holds the column sums exactly: under 2^24).
+    # einsum and an integer product, not a floating-point matrix product: BLAS threads stall
+    # under load.
+    sums = np.empty((3, k, p), np.int64)
+    sums[::2] = np.einsum("ry,yx->rx", _column_basis(p), wgt, dtype=np.float32).reshape(2, k, p)  # w, w y
+    sums[1] = cv2.reduce(wgt.reshape(p * k, p), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(p, k).T  # (patch, row): w
+    # m[s, i, j]: sum over patch i of the weights of sums[s] times 1, x (or y), x^2 (or y^2).
+    m = (sums.reshape(3 * k, p) @ _moment_basis(p)).reshape(3, k, 3).astype(np.float64)
+    sw = m[0, :, 0]
     # The weight of the blob's interior (the largest 3x3 mean of its weights) turns the summed
     # weights into the area the disc covers, however far the mask reaches into the top around it
     # (a dark top lets blends of disc and top pass, a light one does not).
-    box = cv2.boxFilter(wgt, cv2.CV_16U, (3, 3), normalize=False)
+    box = cv2.boxFilter(wgt, cv2.CV_16U, (3, 3), dst=labels if few else None, normalize=False)  # (labels spent)
     box = cv2.bitwise_and(box, box, mask=own8)
     peak = cv2.reduce(box, 0, cv2.REDUCE_MAX).reshape(k, p).max(axis=1).astype(np.float64) / 9.0
     area = np.where(peak > 0, sw / np.maximum(peak, 1e-9), 0.0)
     ok = found & (sw > 0) & (area >= config.min_area_px) & (area <= config.max_area_px)
     sw = np.where(ok, sw, 1.0)
-    grid = np.arange(p, dtype=np.float64)
-    grid2 = np.square(grid)
-    # Explicit sums rather than matrix products: BLAS threads stall under load.
-    mx = (col_w * grid).sum(axis=1) / sw
-    my = (row_w * grid).sum(axis=1) / sw
-    cxx = np.maximum((col_w * grid2).sum(axis=1) / sw - mx * mx, 0.0)
-    cyy = np.maximum((row_w * grid2).sum(axis=1) / sw - my * my, 0.0)
-    cxy = (col_wy * grid).sum(axis=1) / sw - mx * my
+    # (mx, my), (mean of x^2, of y^2), mean of x y
+    mean = m[:2, :, 1] / sw
+    mean2 = m[:2, :, 2] / sw
+    mx, my = mean
+    cxx, cyy = np.maximum(mean2 - mean * mean, 0.0)
+    cxy = m[2, :, 1] / sw - mx * my
     # Colour: mean hue, saturation and value of the blob's pixels in a 5x5 window at its centroid
     # (hue as the mean difference to the window's first blob pixel, wrapped to half a turn).
-    wr = _clamp(np.rint(my).astype(np.int64), 2, p - 3)[:, None] + _OFF5[None, :, 0]
-    wc = _clamp(np.rint(mx).astype(np.int64), 2, p - 3)[:, None] + _OFF5[None, :, 1]
-    col_idx = ar[:, None] * p + wc
-    inside = own8[wr, col_idx].astype(bool)
+    centre = np.minimum(np.maximum(np.rint(mean).astype(np.int64), 2), p - 3)
+    at = (centre[1] * (k * p) + ar * p + centre[0])[:, None] + _window5(k * p)[None, :]  # (patch, window pixel)
+    inside = own8.reshape(-1)[at].view(bool)
     n_in = np.maximum(inside.sum(axis=1), 1)
-    hsv_w = hsv[wr, col_idx]  # (patch, window pixel, channel)
+    hsv_w = hsv.reshape(-1, 3)[at]  # (patch, window pixel, channel)
     hue_w = hsv_w[:, :, 0].astype(np.int16)
     ref_hue = hue_w[ar, np.argmax(inside, axis=1)]
     dh = (hue_w - ref_hue[:, None] + 90) % 180 - 90
     mean_dh = np.where(inside, dh, 0).sum(axis=1) / n_in
     sat = np.where(inside, hsv_w[:, :, 1], 0).sum(axis=1) / (255.0 * n_in)
     val = np.where(inside, hsv_w[:, :, 2], 0).sum(axis=1) / (255.0 * n_in)
-    uv = np.column_stack([mx + ox, my + oy])
-    # One blob seen from two targets: keep one copy.
+    uv = np.column_stack([mx, my]) + origin
+    # One blob seen from two targets of one frame: keep one copy.
     keep = ok.copy()
     if k > 1:
         d2 = np.square(uv[:, None, 0] - uv[None, :, 0]) + np.square(uv[:, None, 1] - uv[None, :, 1])
         dup = (d2 < 1.0) & ok[:, None] & ok[None, :] & (ar[:, None] < ar[None, :])  # j copies an earlier i
+        if len(parts) > 1:
+            dup &= frame_of[:, None] == frame_of[None, :]
         keep &= ~dup.any(axis=0)
     uv, area = uv[keep], area[keep]
     cxx, cyy, cxy = cxx[keep], cyy[keep], cxy[keep]
@@ -681,8 +805,15 @@ def refine(
     roundness = np.sqrt(l2 / np.maximum(l1, 1e-12))
     fill = area / np.maximum(4 * np.pi * np.sqrt(l1 * l2), 1e-12)
     colour = table.classify(hue, sat, val, blend=_MASK_SAT_FACTOR)
-    return Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
-
+    if len(parts) == 1:
+        out[parts[0][0]] = Blobs(uv, area, colour, hue, sat, val, roundness, fill, table.names)
+        return out
+    bounds = np.searchsorted(frame_of[keep], np.arange(len(images) + 1))
+    for f in range(len(images)):
+        s = slice(bounds[f], bounds[f + 1])
+        if s.start < s.stop:
+            out[f] = Blobs(uv[s], area[s], colour[s], hue[s], sat[s], val[s], roundness[s], fill[s], table.names)
+    return out
 
 
 def detect(

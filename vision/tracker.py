@@ -39,7 +39,17 @@ import numpy as np
 
 from calibration.camera import CameraModel
 from calibration.white_balance import frame_gains, neutral_gains
-from vision.detect import Blobs, ColourTable, DetectConfig, detect, find_candidates, refine, search_candidates
+from vision.detect import (
+    Blobs,
+    ColourTable,
+    DetectConfig,
+    detect,
+    find_candidates,
+    refine,
+    refine_frames,
+    search_candidates,
+    search_frames,
+)
 from vision.errors import VisionError
 from vision.frames import Frame
 from vision.geometry import PlaneMap, poses_from_plane
@@ -51,6 +61,9 @@ from vision.tracks import Measurements, TrackingConfig, TrackTable
 if TYPE_CHECKING:
     from vision.sources import FrameSource
 
+
+#: A camera's predicted pixels (:meth:`Tracker._predicted_pixels`) and the blobs of its windows.
+_Windows = tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], Blobs]
 
 #: Directions (degrees from the robot's heading) in which its top is sampled for the white balance.
 _TOP_ANGLES_DEG = (90.0, 135.0, 180.0, 225.0, 270.0)
@@ -253,6 +266,7 @@ class Tracker:
         self._gains: list[np.ndarray | None] = [None] * n
         self._tick = 0
         self._pool: ThreadPoolExecutor | None = None
+        self._discs: tuple[tuple[int, float] | None, np.ndarray, np.ndarray] = (None, np.empty(0), np.empty(0))
         self.last: tuple[CameraTick, ...] = ()
 
     # ------------------------------------------------------------------ one tick
@@ -344,13 +358,31 @@ class Tracker:
 
     def _run_cameras(self, work: list[tuple[int, Frame]], full: bool) -> list[tuple[Blobs, Markers, bool, int]]:
         """:meth:`_camera_tick` of each ``(camera, frame)``: the first in this thread, the others in
-        the worker threads when ``config.threads`` (OpenCV releases the GIL)."""
+        the worker threads when ``config.threads`` (OpenCV releases the GIL).
+
+        In one thread, every camera's coarse search runs in one pass, and so does the refine pass
+        over every camera's windows (their fixed costs paid once a tick, not once a camera; the
+        same results as a pass per camera).
+        """
         if not self.config.threads or len(work) < 2:
-            return [self._camera_tick(c, f, full) for c, f in work]
+            gains = [self._gains_for(c, f) for c, f in work]
+            images = [f.image for _, f in work]
+            searches = search_frames(images, self.table, self.find_config, self.search_step, gains)
+            if full:
+                return [
+                    self._camera_tick(c, f, full, g, s)
+                    for (c, f), g, s in zip(work, gains, searches, strict=True)
+                ]
+            plans = [self._predicted_pixels(c, f.timestamp) for c, f in work]
+            windows = refine_frames(images, [p[0] for p in plans], self.table, self.window_config, gains)
+            return [
+                self._camera_tick(c, f, full, g, s, (p, w))
+                for (c, f), g, s, p, w in zip(work, gains, searches, plans, windows, strict=True)
+            ]
         if self._pool is None:
             self._pool = ThreadPoolExecutor(len(self.cameras) - 1, thread_name_prefix="tracker")
-        later = [self._pool.submit(self._camera_tick, c, f, full) for c, f in work[1:]]
-        first = self._camera_tick(*work[0], full)
+        later = [self._pool.submit(self._camera_tick, c, f, full, self._gains_for(c, f)) for c, f in work[1:]]
+        first = self._camera_tick(*work[0], full, self._gains_for(*work[0]))
         return [first] + [f.result() for f in later]
 
     def close(self) -> None:
@@ -369,16 +401,28 @@ class Tracker:
         """Whole-frame detection is needed: nothing is tracked."""
         return not self.tracks.alive.any()
 
-    def _camera_tick(self, c: int, frame: Frame, full: bool) -> tuple[Blobs, Markers, bool, int]:
-        """Detect, identify and map one camera's frame.
-
-        Returns the blobs, the markers, whether the whole frame was searched and how many
-        regions were (see :meth:`_detect`).
-        """
+    def _gains_for(self, c: int, frame: Frame) -> np.ndarray:
+        """Camera ``c``'s white-balance gains (from ``frame``'s most neutral pixels at its first)."""
         gains = self._gains[c]
         if gains is None:
             gains = self._gains[c] = frame_gains(frame.image)
-        blobs, found, full, regions = self._detect(c, frame, full, gains)
+        return gains
+
+    def _camera_tick(
+        self,
+        c: int,
+        frame: Frame,
+        full: bool,
+        gains: np.ndarray,
+        search: np.ndarray | None = None,
+        windows: _Windows | None = None,
+    ) -> tuple[Blobs, Markers, bool, int]:
+        """Detect, identify and map one camera's frame with the white balance ``gains``.
+
+        Returns the blobs, the markers, whether the whole frame was searched and how many
+        regions were (see :meth:`_detect`, and there for ``search`` and ``windows``).
+        """
+        blobs, found, full, regions = self._detect(c, frame, full, gains, search, windows)
         if self._tick % self.config.white_balance_every == 0:
             self._gains[c] = self._top_gains(frame.image, found)
         return blobs, found, full, regions
@@ -411,22 +455,38 @@ class Tracker:
                 return neutral_gains(samples.reshape(-1, 1, 3), fraction=0.5)
         return frame_gains(image)
 
-    def _detect(self, c: int, frame: Frame, full: bool, gains: np.ndarray) -> tuple[Blobs, Markers, bool, int]:
+    def _detect(
+        self,
+        c: int,
+        frame: Frame,
+        full: bool,
+        gains: np.ndarray,
+        search: np.ndarray | None = None,
+        windows: _Windows | None = None,
+    ) -> tuple[Blobs, Markers, bool, int]:
         """:meth:`_camera_tick`'s detection and identification with the white balance ``gains``.
 
         Unless ``full``: windows around the predicted discs; then, at full resolution, regions
         around the blobs of the coarse search that no measured blob nor clutter explains, and
         around the robots the camera saw at the previous tick that the windows missed (as far as
         their motion gate reaches); the whole frame only when such a robot is still not found.
+        ``search`` (the frame's :func:`~vision.detect.search_candidates`) and ``windows`` (the
+        predicted pixels of :meth:`_predicted_pixels` and the blobs of their windows): when the
+        caller has measured them already.
         """
         plane = self.planes[c]
         image = frame.image
-        search = search_candidates(image, self.table, self.find_config, self.search_step, gains)
+        if search is None:
+            search = search_candidates(image, self.table, self.find_config, self.search_step, gains)
         if not full:
             fresh = self._tick - self._clutter_tick[c] < self.config.clutter_every
             self._clutter[c], self._clutter_tick[c] = self._clutter[c][fresh], self._clutter_tick[c][fresh]
-            targets, expected, expected_uv, gate_px = self._predicted_pixels(c, frame.timestamp)
-            blobs = detect(image, self.table, self.window_config, targets=targets, gains=gains)
+            if windows is None:
+                plan = self._predicted_pixels(c, frame.timestamp)
+                blobs = detect(image, self.table, self.window_config, targets=plan[0], gains=gains)
+            else:
+                plan, blobs = windows
+            _, expected, expected_uv, gate_px = plan
             found = self.identifier.identify(blobs, plane)
             known = np.concatenate([blobs.uv, self._clutter[c]])
             unexplained = search[_far_from(search, known, self._explained_px)]
@@ -469,6 +529,27 @@ class Tracker:
         good = np.isfinite(err) & np.all(np.isfinite(xy), axis=1)
         return Measurements(frame.timestamp, found.ids[good], xy[good], theta[good], err[good])
 
+    def _predicted_discs(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Rows of the tracked robots and ``(2M, 3)`` their predicted body then heading disc
+        centres at time ``t`` (marker plane, world frame, metres); computed once per tick and
+        time, for all the cameras whose frames have that timestamp."""
+        key = (self._tick, t)
+        discs = self._discs  # (one read: camera threads may replace it meanwhile)
+        if discs[0] != key:
+            tr = self.tracks
+            rows = np.flatnonzero(tr.alive)
+            xy, theta = tr.predict(t)
+            m = rows.size
+            pts = np.empty((2 * m, 3))
+            pts[:, 2] = self.markers.height_m
+            pts[:m, :2] = xy[rows]
+            d = self.markers.heading_offset_m
+            th = theta[rows]
+            pts[m:, 0] = pts[:m, 0] + d * np.cos(th)
+            pts[m:, 1] = pts[:m, 1] + d * np.sin(th)
+            discs = self._discs = (key, rows, pts)
+        return discs[1], discs[2]
+
     def _predicted_pixels(self, c: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Predicted disc pixels of the tracked robots in camera ``c`` at time ``t``.
 
@@ -481,19 +562,10 @@ class Tracker:
         scale: never too small).
         """
         tr = self.tracks
-        rows = np.flatnonzero(tr.alive)
+        rows, pts = self._predicted_discs(t)
         if rows.size == 0:
             return np.empty((0, 2)), np.empty(0, np.int64), np.empty((0, 2)), np.empty(0)
-        xy, theta = tr.predict(t)
         m = rows.size
-        # Body and heading disc centres on the marker plane, world frame (metres).
-        pts = np.empty((2 * m, 3))
-        pts[:, 2] = self.markers.height_m
-        pts[:m, :2] = xy[rows]
-        d = self.markers.heading_offset_m
-        th = theta[rows]
-        pts[m:, 0] = pts[:m, 0] + d * np.cos(th)
-        pts[m:, 1] = pts[:m, 1] + d * np.sin(th)
         cam = self.cameras[c]
         uv = cam.world_to_image(pts)
         w, hh = cam.image_size
