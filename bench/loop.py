@@ -56,7 +56,8 @@ STEPS = (("none", 0.005, False, ""), ("switch 1 ms", 0.001, False, ""), ("+ FIFO
 
 
 class Timed:
-    """Wraps one method of an object; sums the seconds spent in it and keeps each call's start."""
+    """Wraps one method of an object; sums the seconds spent in it and keeps each call's start.
+    A ``before_replies`` callback's time (the command ticker's reply hold) is left out."""
 
     def __init__(self, obj: object, name: str) -> None:
         self.total = 0.0
@@ -67,10 +68,22 @@ class Timed:
         def timed(*a, **k):
             t = time.perf_counter()
             self.starts.append(t)
+            held = [0.0]
+            hold = k.get("before_replies")
+            if hold is not None:  # the caller's wait inside the call (the ticker's reply hold): not its work
+
+                def timed_hold() -> object:
+                    h = time.perf_counter()
+                    try:
+                        return hold()
+                    finally:
+                        held[0] += time.perf_counter() - h
+
+                k["before_replies"] = timed_hold
             try:
                 return inner(*a, **k)
             finally:
-                self.total += time.perf_counter() - t
+                self.total += time.perf_counter() - t - held[0]
                 self.calls += 1
 
         setattr(obj, name, timed)
