@@ -141,7 +141,8 @@ def dask_client(*, workers: int | None = None, scheduler: str | None = None) -> 
     # A worker's diagnostics share the interpreter with the run: the sampling profiler walks the
     # task's stack every 10 ms, the event loop's tick watch wakes every 20 ms, the memory monitor
     # every 100 ms and the system monitor every 500 ms. Together they made a paper-30 run about
-    # 20 % slower in a worker than in a plain loop; with these settings it runs as fast.
+    # 20 % slower in a worker than in a plain loop; with these settings it runs the same
+    # instructions, within a few per cent of the time (about what two fresh processes differ by).
     with _sigint_ignored(), dask.config.set(QUIET_WORKERS):
         # The scheduler's HTTP server listens on a free port, not 8787 (other clusters may hold it).
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
