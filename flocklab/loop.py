@@ -23,9 +23,9 @@ robots' commands: the vision tick publishes the newest wheel speeds in an :class
 ticker sends whatever is there at each deadline. The commands leave at the deadline, but the
 robots' replies wait (``reply_hold``) while a vision tick computes, until it has published: the
 driver's threads that read them (one per robot) would each take the interpreter lock from the
-tracker, and at 30 robots a command tick inside a vision tick doubled its latency. OpenCV and numpy release the interpreter lock, and
-the interpreter's switch interval is shortened during the run (``switch_interval``) so that Python
-work of the vision tick hands over to the waking ticker within a millisecond. With
+tracker. OpenCV and numpy release the interpreter lock, and the interpreter's switch interval
+is shortened during the run (``switch_interval``) so that Python work of the vision tick hands
+over to the waking ticker within a millisecond. With
 ``ticker_priority`` the ticker's thread runs on ``SCHED_FIFO``: the operating system wakes it at
 its deadline ahead of every ordinary process of a busy machine. The loop's own thread (the vision
 tick, which computes for milliseconds) gets a lower nice value instead (``vision_nice``): on

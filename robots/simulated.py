@@ -26,7 +26,7 @@ Units: wheel speeds in speed units (pulses per 10 ms), as :class:`robots.Fleet` 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -78,8 +78,11 @@ class SimulatedFleet:
         """The robots' names (``simulated00``, ...), where a fleet has ports."""
         return self.names
 
-    def send_wheel_speeds(self, wheels: ArrayLike) -> int:
+    def send_wheel_speeds(self, wheels: ArrayLike, *,
+                          before_replies: Callable[[], object] | None = None) -> int:
         """Set every robot's wheel speeds ``(n, 2)`` (left, right), speed units; returns the tick.
+        There are no replies to hold back: ``before_replies`` (as in
+        :meth:`robots.fleet.Fleet.send_wheel_speeds`) is not called.
 
         Raises
         ------

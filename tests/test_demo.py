@@ -113,6 +113,15 @@ def test_real_time_demo_runs_and_stops_every_robot(tmp_path: Path) -> None:
     assert summary.latency_median is not None and summary.latency_median < 0.5
 
 
+@pytest.mark.slow
+def test_real_time_run_of_simulated_robots_sends_through_the_same_ticker() -> None:
+    clock = MonotonicClock()
+    with build_demo_rig(clock, seconds=2.0, robots="simulated") as rig:
+        summary = run_loop(rig.parts, rig.settings, clock)
+    assert summary.command_ticks >= 20 and summary.ticks >= 15
+    assert summary.stop_confirmed and summary.stopped_by == "duration"
+
+
 def test_demo_cli_json(tmp_path: Path) -> None:
     out = subprocess.run(
         [sys.executable, "-m", "flocklab", "demo", "--fast", "--seconds", "3", "--json",
