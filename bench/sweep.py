@@ -159,10 +159,11 @@ def main() -> int:
         for k in range(args.repeat):
             root = Path(tmp) / str(k)
             root.mkdir()
-            order = counts if k % 2 == 0 else counts[::-1]
-            loop, reference = loop_pass(sweep, mapping, root / "loop") if k % 2 == 0 else (None, None)
-            sweeps = {n: sweep_pass(sweep, root / f"w{n}", n) for n in order}
-            if loop is None or reference is None:
+            if k % 2 == 0:
+                loop, reference = loop_pass(sweep, mapping, root / "loop")
+                sweeps = {n: sweep_pass(sweep, root / f"w{n}", n) for n in counts}
+            else:
+                sweeps = {n: sweep_pass(sweep, root / f"w{n}", n) for n in counts[::-1]}
                 loop, reference = loop_pass(sweep, mapping, root / "loop")
             for n, m in sweeps.items():
                 m.equal = read_results(root / f"w{n}").drop_columns(list(MEASURED)).equals(reference)

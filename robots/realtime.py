@@ -26,7 +26,21 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+
+
+def _each(threads: Iterable[threading.Thread | int], apply: Callable[[int], object], what: str) -> str | None:
+    """``apply`` to each thread's native id (threads not started are skipped); ``None``, or why
+    the first that failed did (``what``: the setting, for the message; the rest are not tried)."""
+    for thread in threads:
+        tid = thread if isinstance(thread, int) else thread.native_id
+        if tid is None:
+            continue  # not started
+        try:
+            apply(tid)
+        except OSError as exc:  # PermissionError, ProcessLookupError among them
+            return f"{what}: {type(exc).__name__}: {exc}"
+    return None
 
 
 def realtime_threads(threads: Iterable[threading.Thread | int], priority: int) -> str | None:
@@ -41,15 +55,8 @@ def realtime_threads(threads: Iterable[threading.Thread | int], priority: int) -
         return "real-time scheduling: not available on this system"
     if not 1 <= priority <= 99:
         return f"real-time scheduling: priority {priority} not in 1..99"
-    for thread in threads:
-        tid = thread if isinstance(thread, int) else thread.native_id
-        if tid is None:
-            continue  # not started
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-        except (PermissionError, ProcessLookupError, OSError) as exc:
-            return f"real-time scheduling: {type(exc).__name__}: {exc}"
-    return None
+    return _each(threads, lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)),
+                 "real-time scheduling")
 
 
 def thread_nice() -> int:
@@ -67,15 +74,8 @@ def nice_threads(threads: Iterable[threading.Thread | int], nice: int) -> str | 
     """
     if not -20 <= nice <= 19:
         return f"nice value {nice} not in -20..19"
-    for thread in threads:
-        tid = thread if isinstance(thread, int) else thread.native_id
-        if tid is None:
-            continue  # not started
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid or threading.get_native_id(), nice)
-        except (PermissionError, ProcessLookupError, OSError) as exc:
-            return f"nice {nice}: {type(exc).__name__}: {exc}"
-    return None
+    return _each(threads, lambda tid: os.setpriority(os.PRIO_PROCESS, tid or threading.get_native_id(), nice),
+                 f"nice {nice}")
 
 
 def share_one_processor(threads: Iterable[threading.Thread | int]) -> str | None:
@@ -92,12 +92,4 @@ def share_one_processor(threads: Iterable[threading.Thread | int]) -> str | None
     allowed = sorted(os.sched_getaffinity(0))
     if len(allowed) < 2:
         return None
-    for thread in threads:
-        tid = thread if isinstance(thread, int) else thread.native_id
-        if tid is None:
-            continue  # not started
-        try:
-            os.sched_setaffinity(tid, {allowed[-1]})
-        except (PermissionError, ProcessLookupError, OSError) as exc:
-            return f"processor affinity: {type(exc).__name__}: {exc}"
-    return None
+    return _each(threads, lambda tid: os.sched_setaffinity(tid, {allowed[-1]}), "processor affinity")
